@@ -1,0 +1,1 @@
+"""flexid: neural identification of flexible-wing aircraft from flight-test data."""

@@ -1,0 +1,25 @@
+"""flexid's own errors. Each names the file, channel or setting at fault and what was expected."""
+
+
+class FlexidError(Exception):
+    """Base class: anything flexid raises on bad input."""
+
+
+class ChannelError(FlexidError):
+    """An unknown, misspelt or missing channel, or an inconsistent channel set."""
+
+
+class SortieFileError(FlexidError):
+    """A sortie file that cannot be read as written: not MCAP, truncated, corrupted, inconsistent."""
+
+    def __init__(self, path, problem: str, hint: str | None = None):
+        self.path = str(path)
+        self.problem = problem
+        message = f"{self.path}: {problem}"
+        if hint:
+            message += f" ({hint})"
+        super().__init__(message)
+
+
+class ConfigError(FlexidError):
+    """A setting that cannot work, caught before any work starts."""
