@@ -135,7 +135,8 @@ class ChannelSet:
     def _expand(names, by_name) -> tuple[str, ...]:
         columns: list[str] = []
         for name in names:
-            columns += [f"{name}_sin", f"{name}_cos"] if by_name[name].wraps else [name]
+            stem = name.removesuffix("_deg")  # sin and cos carry no unit
+            columns += [f"{stem}_sin", f"{stem}_cos"] if by_name[name].wraps else [name]
         return tuple(columns)
 
     @cached_property

@@ -1,0 +1,35 @@
+# The README's two commands: `make demo` (the main job) and `make test` (the test suite).
+# Each creates .venv and installs what it needs when it is missing.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.flexid-installed
+CAMPAIGN := data/eolo_sim
+
+.PHONY: demo test test-all bench clean-venv
+
+# torch is pinned through constraints.txt: a plain or open-ended `torch` makes pip pull a
+# multi-GB CUDA build (DEVELOPERS.md).
+$(STAMP): pyproject.toml setup.py constraints.txt
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "flexid needs Python >= 3.11")'
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test]'
+	touch $@
+
+demo: $(STAMP)
+	@test -f $(CAMPAIGN)/manifest.yaml || $(BIN)/flexid-simulate out_dir=$(CAMPAIGN)
+	$(BIN)/flexid-data inspect $(CAMPAIGN)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow"
+
+test-all: $(STAMP)
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/read_sortie.py
+	$(BIN)/python benchmarks/simulate.py
+
+clean-venv:
+	rm -rf $(VENV)
