@@ -88,14 +88,15 @@ class ChannelSet:
             if duplicated:
                 raise ChannelError(f"channel set '{self.name}': {role} list {duplicated} more than once")
 
-    def _check_known(self, name: str, role: str) -> None:
+    def _check_known(self, name: str, role: str | None = None) -> None:
         if name not in self._by_name:
             import difflib
 
             close = difflib.get_close_matches(name, list(self._by_name), n=1)
             hint = f"; did you mean '{close[0]}'?" if close else ""
+            where = f" in {role}" if role else ""
             raise ChannelError(
-                f"channel set '{self.name}': unknown channel '{name}' in {role}{hint} "
+                f"channel set '{self.name}': unknown channel '{name}'{where}{hint} "
                 f"(known channels are listed in conf/channels/{self.name}.yaml)"
             )
 
@@ -115,7 +116,7 @@ class ChannelSet:
         )
 
     def spec(self, name: str) -> ChannelSpec:
-        self._check_known(name, "a lookup")
+        self._check_known(name)
         return self._by_name[name]
 
     @property

@@ -41,6 +41,7 @@ import difflib
 import math
 import warnings
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Optional
 
@@ -58,6 +59,8 @@ UNIFORM_TOLERANCE = 0.05
 # A channel that is NaN in at least this fraction of a uniform log's rows was sampled slower
 # than the log: that needs resampling, not row dropping.
 SPARSE_CHANNEL_FRACTION = 0.10
+# Resampling covers only the time every channel covers; trimming more than this is worth a warning.
+TRIM_WARN_S = 1.0
 # Group whose channels are held (zero-order) rather than interpolated when resampling.
 HOLD_GROUPS = ("controls",)
 # Metadata keys the importer writes itself; a mapping's ``metadata`` may not set them.
@@ -92,6 +95,7 @@ UNIT_ALIASES = {
     "µe": "ue", "με": "ue", "microstrain": "ue",
 }
 _DIMENSION = {unit: dim for dim, units in UNITS.items() for unit in units}
+_ARTICLE = {"angle": "an", "angular rate": "an", "acceleration": "an"}
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 TIME_ALIASES = {"sec": "s", "µs": "us", "usec": "us", "msec": "ms", "nsec": "ns"}
@@ -124,8 +128,11 @@ def unit_factor(unit: str, canonical: str, channel: str) -> float:
         raise ConfigError(f"channel '{channel}': unknown unit '{unit}'{hint} "
                           f"(channel '{channel}' is in {canonical}; accepted: {choices})")
     if _DIMENSION[known] != dimension:
-        raise ConfigError(f"channel '{channel}': unit '{unit}' is {_DIMENSION[known]}, but '{channel}' "
-                          f"is {dimension} in {canonical} (accepted: {choices})")
+        def a(dim):
+            return f"{_ARTICLE.get(dim, 'a')} {dim}"
+
+        raise ConfigError(f"channel '{channel}': unit '{unit}' is {a(_DIMENSION[known])}, but '{channel}' "
+                          f"is {a(dimension)} in {canonical} (accepted: {choices})")
     return UNITS[dimension][known] / UNITS[dimension][target]
 
 
@@ -209,7 +216,8 @@ def load_mapping(path: str | Path) -> ImportMapping:
     try:
         raw = OmegaConf.load(path)
     except Exception as e:  # yaml's scanner/parser errors carry the line
-        raise ConfigError(f"{path}: not valid YAML: {' '.join(str(e).split())}") from None
+        hint = " (quote the unit: \"%\", or write pct)" if "'%'" in str(e) else ""
+        raise ConfigError(f"{path}: not valid YAML: {' '.join(str(e).split())}{hint}") from None
     if not isinstance(raw, type(OmegaConf.create({}))):
         raise ConfigError(f"{path}: expected a mapping with 'time' and 'channels' at the top level")
     return parse_mapping(raw, source=str(path))
@@ -288,6 +296,16 @@ def _row_name(path: Path, row: int) -> str:
     return f"line {row + 2}" if _log_format(path) == "csv" else f"row {row}"
 
 
+def time_unit_name(unit: str) -> str:
+    """The table's spelling of a time unit; ConfigError for an unknown one."""
+    resolved = TIME_ALIASES.get(str(unit), str(unit))
+    if resolved not in TIME_UNITS:
+        close = difflib.get_close_matches(str(unit), list(TIME_UNITS) + list(TIME_ALIASES), n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise ConfigError(f"time: unknown unit '{unit}'{hint} (accepted: {', '.join(TIME_UNITS)})")
+    return resolved
+
+
 def time_seconds(series: pd.Series, unit: str, path: Path) -> tuple[np.ndarray, int]:
     """Source timestamps → (seconds from the first row, first timestamp in integer ns).
 
@@ -304,12 +322,7 @@ def time_seconds(series: pd.Series, unit: str, path: Path) -> tuple[np.ndarray, 
         raw = stamps.dt.as_unit("ns").astype("int64").to_numpy()
         factor = 1e-9
     else:
-        resolved = TIME_ALIASES.get(str(unit), str(unit))
-        if resolved not in TIME_UNITS:
-            close = difflib.get_close_matches(str(unit), list(TIME_UNITS), n=1)
-            hint = f"; did you mean '{close[0]}'?" if close else ""
-            raise ConfigError(f"time: unknown unit '{unit}'{hint} (accepted: {', '.join(TIME_UNITS)})")
-        factor = TIME_UNITS[resolved]
+        factor = TIME_UNITS[time_unit_name(unit)]
         if pd.api.types.is_integer_dtype(series):
             raw = series.to_numpy(dtype=np.int64)
         else:
@@ -378,6 +391,7 @@ class Resampled:
     grid_points: int  # before dropping points inside dropouts
     start_s: float  # the first kept grid point on the input's time base; time_s counts from it
     dropouts: dict[str, tuple[int, float]]  # channel -> (count, longest in s)
+    spans_s: dict[str, tuple[float, float]] = field(default_factory=dict)  # channel -> first, last sample
 
 
 def resample(
@@ -443,12 +457,18 @@ def resample(
         grid_points=n,
         start_s=float(grid[kept[0]]),
         dropouts=dropouts,
+        spans_s={name: (float(t_c[0]), float(t_c[-1])) for name, (t_c, _) in samples.items()},
     )
 
 
 # --------------------------------------------------------------------------------------------
 # Import
 # --------------------------------------------------------------------------------------------
+
+
+@lru_cache(maxsize=4)
+def _channel_set(name: str) -> ChannelSet:
+    return load_channel_set(name)
 
 
 def _check_channels(mapping: ImportMapping, channel_set: ChannelSet, source: str) -> list[str]:
@@ -518,18 +538,19 @@ def import_log(
         mapping_text = Path(mapping).read_bytes() if Path(mapping).is_file() else None
         mapping = load_mapping(mapping)
     if isinstance(channel_set, str):
-        channel_set = load_channel_set(channel_set)
-    lookup = channel_set if channel_set is not None else load_channel_set("eolo")
+        channel_set = _channel_set(channel_set)
+    lookup = channel_set if channel_set is not None else _channel_set("eolo")
     names = _check_channels(mapping, lookup, source)
     if channel_set is not None:
         _require(channel_set, names, source)
     if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
         raise ConfigError(f"--rate must be a positive number of Hz, got {rate_hz}")
 
-    factors = {}
-    for name in names:
-        factors[name] = unit_factor(mapping.channels[name].unit, lookup.spec(name).unit, name)
-    time_unit = TIME_ALIASES.get(mapping.time.unit, mapping.time.unit)
+    try:  # every unit is checked before the (possibly large) log is read
+        factors = {n: unit_factor(mapping.channels[n].unit, lookup.spec(n).unit, n) for n in names}
+        time_unit = time_unit_name(mapping.time.unit)
+    except ConfigError as e:
+        raise ConfigError(f"{source}: {e}") from None
 
     columns = [mapping.time.column] + [mapping.channels[n].column for n in names]
     log = read_log(log_path, columns)
@@ -549,7 +570,7 @@ def import_log(
     metadata.update(mapping.metadata)
     metadata["source"] = {
         "file": log_path.name,
-        "mapping": Path(source).name if source != "mapping" else None,
+        **({"mapping": Path(source).name} if source != "mapping" else {}),
         "time": {"column": mapping.time.column, "unit": time_unit},
         "columns": {n: mapping.channels[n].column for n in names},
         "units": {n: mapping.channels[n].unit for n in names},
@@ -611,6 +632,15 @@ def _uniform(time_s, values, mapping: ImportMapping, log_path: Path):
 
 
 def _warn_resampling(grid: Resampled, rate_hz: float, mapping: ImportMapping, log_path: Path) -> None:
+    first = {n: span[0] for n, span in grid.spans_s.items()}
+    last = {n: span[1] for n, span in grid.spans_s.items()}
+    late, early = max(first, key=first.get), min(last, key=last.get)
+    if first[late] - min(first.values()) > TRIM_WARN_S:
+        warnings.warn(f"{log_path}: the sortie starts {first[late] - min(first.values()):.3g} s into the log, where "
+                      f"{late} begins; the other channels' earlier samples are not imported", SortieWarning, stacklevel=3)
+    if max(last.values()) - last[early] > TRIM_WARN_S:
+        warnings.warn(f"{log_path}: the sortie ends {max(last.values()) - last[early]:.3g} s before the log does, "
+                      f"where {early} ends; the other channels' later samples are not imported", SortieWarning, stacklevel=3)
     if grid.dropouts:
         described = ", ".join(f"{n} ({count}, longest {longest:.3g} s)" for n, (count, longest) in grid.dropouts.items())
         warnings.warn(f"{log_path}: dropouts in {described}; grid points inside them were dropped, not filled",

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +41,7 @@ SATURATION_FRACTION = 0.01
 SATURATION_TOL_REL = 1e-4
 SATURATION_MIN_SAMPLES = 5  # a ramp or a short sortie has one sample at each end: not pinned
 MANIFEST_NAME = "manifest.yaml"
+_SHOWN_IN_TABLE = ("logging gap(s)", "samples hold NaN")
 SPLITS = ("train", "validation", "test")
 
 
@@ -108,6 +110,11 @@ class Inspection:
     missing: list[str] = field(default_factory=list)  # manifest ids with no file here
 
 
+@lru_cache(maxsize=4)
+def _channel_set(name: str) -> ChannelSet:
+    return load_channel_set(name)
+
+
 def channel_stats(
     frame: pd.DataFrame,
     units: dict[str, str] | None = None,
@@ -162,8 +169,7 @@ def summarize_sortie(sortie: Sortie, file: str | None = None, split: str | None 
                      units: dict[str, str] | None = None) -> SortieSummary:
     """Time base, segments and per-channel statistics of one sortie."""
     if units is None:
-        catalogue = load_channel_set("eolo")
-        units = {s.name: s.unit for s in catalogue.specs}
+        units = {s.name: s.unit for s in _channel_set("eolo").specs}
     values = sortie.frame.to_numpy(dtype=np.float64, na_value=np.nan)
     nan_rows = int(np.isnan(values).any(axis=1).sum()) if values.size else 0
     gaps, gap_time = gap_stats(sortie.time_s, sortie.fs_hz)
@@ -202,7 +208,8 @@ def load_manifest_splits(path: str | Path) -> dict[str, list[str]]:
             raise ConfigError(f"{path}: split '{name}' should be a list of sortie ids, got {type(ids).__name__}")
         for sortie_id in ids:
             by_id.setdefault(str(sortie_id), []).append(str(name))
-    return by_id
+    order = {name: i for i, name in enumerate(SPLITS)}
+    return {k: sorted(v, key=lambda name: order.get(name, len(order))) for k, v in by_id.items()}
 
 
 def inspect_path(path: str | Path, channel_set: ChannelSet | str | None = None) -> Inspection:
@@ -217,7 +224,7 @@ def inspect_path(path: str | Path, channel_set: ChannelSet | str | None = None) 
 
     path = Path(path)
     if isinstance(channel_set, str):
-        channel_set = load_channel_set(channel_set)
+        channel_set = _channel_set(channel_set)
     if path.is_dir():
         files, folder = list_sorties(path), path
         if not files:
@@ -229,7 +236,7 @@ def inspect_path(path: str | Path, channel_set: ChannelSet | str | None = None) 
 
     manifest_path = folder / MANIFEST_NAME
     splits = load_manifest_splits(manifest_path) if manifest_path.is_file() else None
-    units = {s.name: s.unit for s in (channel_set or load_channel_set("eolo")).specs}
+    units = {s.name: s.unit for s in (channel_set or _channel_set("eolo")).specs}
     inspection = Inspection(summaries=[], manifest=str(manifest_path) if splits is not None else None)
     for file in files:
         with warnings.catch_warnings(record=True) as caught:
@@ -247,7 +254,9 @@ def inspect_path(path: str | Path, channel_set: ChannelSet | str | None = None) 
             if split is None:
                 inspection.unlisted.append(sortie.id)
         summary = summarize_sortie(sortie, file=file.name, split=split, units=units)
-        summary.notes = [str(w.message).replace(f"{file}: ", "") for w in caught]
+        # Gaps and NaN rows are in the table already; keep the reader's other warnings.
+        summary.notes = [str(w.message).replace(f"{file}: ", "") for w in caught
+                         if not any(k in str(w.message) for k in _SHOWN_IN_TABLE)]
         inspection.summaries.append(summary)
     if splits is not None and path.is_dir():
         seen = {s.id for s in inspection.summaries}
@@ -260,10 +269,12 @@ def inspect_path(path: str | Path, channel_set: ChannelSet | str | None = None) 
 # --------------------------------------------------------------------------------------------
 
 
-def _num(x: float) -> str:
+def _num(x: float, scale: float = 0.0) -> str:
+    """Compact number; ``scale`` (the channel's magnitude) turns float dust such as the mean of
+    a symmetric sine into 0."""
     if not math.isfinite(x):
         return "-"
-    if x == 0:
+    if x == 0 or abs(x) < 1e-9 * scale:
         return "0"
     if 1e-3 <= abs(x) < 1e6:
         return f"{x:.4f}".rstrip("0").rstrip(".") if abs(x) < 10 else f"{x:.5g}"
@@ -308,8 +319,11 @@ def render_text(inspection: Inspection, brief: bool = False) -> str:
         if not channels:
             out.append("  no channel flagged" if brief else "  no channels")
             continue
-        crow = [[c.name, c.unit, _num(c.min), _num(c.max), _num(c.mean), _num(c.std), str(c.nan_count),
-                 "  ".join(c.flags)] for c in channels]
+        crow = []
+        for c in channels:
+            scale = max(abs(c.min), abs(c.max)) if math.isfinite(c.min) else 0.0
+            crow.append([c.name, c.unit, _num(c.min), _num(c.max), _num(c.mean, scale), _num(c.std, scale),
+                         str(c.nan_count), "  ".join(c.flags)])
         out += _table(["channel", "unit", "min", "max", "mean", "std", "nan", "flags"], crow,
                       right={2, 3, 4, 5, 6}, indent="  ")
     if inspection.unlisted:
