@@ -1,0 +1,18 @@
+model_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${hydra:runtime.output_dir}/checkpoints
+  filename: "best-epoch{epoch:03d}"
+  auto_insert_metric_name: false
+  monitor: val/loss
+  mode: min
+  save_top_k: 1
+  save_last: true
+  every_n_train_steps: null   # set to checkpoint mid-epoch (long epochs, pre-emptible machines)
+early_stopping:
+  _target_: lightning.pytorch.callbacks.EarlyStopping
+  monitor: val/loss
+  mode: min
+  patience: 6
+learning_rate_monitor:
+  _target_: lightning.pytorch.callbacks.LearningRateMonitor
+  logging_interval: epoch

@@ -1,0 +1,19 @@
+# A campaign folder written by flexid-simulate (or flexid-data import): <sortie_id>.mcap files and
+# manifest.yaml. Splits are by sortie; null takes the manifest's split. Network sizes are not set
+# here: the model is built from the data module's sizes().
+_target_: flexid.datamodule.SortieDataModule
+data_dir: data/eolo_sim
+channels: ${channels}        # the channel set group (conf/channels/*.yaml)
+train_sorties: null
+val_sorties: null
+test_sorties: null
+window: 1                    # input rows per sample; conf/model/lstm.yaml sets 50 (0.5 s at 100 Hz)
+delays: null                 # FFNN tapped delay: k past samples means window = k + 1
+horizon: 1                   # target row = last input row + horizon
+stride: 1                    # rows between training window starts (validation/test use every window)
+target_mode: absolute        # absolute: the next state (the study); increment: next minus current
+batch_size: 256
+shuffle: true
+memory_map: false            # true: cache per-sortie arrays as .npy and memory-map them (big campaigns)
+cache_dir: null              # null: <data_dir>/.flexid-cache
+seed: 0

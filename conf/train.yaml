@@ -1,0 +1,36 @@
+# flexid-train: compose a run from the groups below and train it.
+#   flexid-train model=lstm data.window=100 trainer.max_epochs=30
+#   flexid-train -m model=ffnn,lstm seed=1,2,3
+#   flexid-train experiment=paper_lstm
+#   flexid-train debug=fast
+defaults:
+  - _self_
+  - channels: eolo
+  - data: campaign
+  - model: ffnn
+  - optim: adam
+  - trainer: default
+  - callbacks: default
+  - logger: tensorboard
+  - experiment: null
+  - hparams_search: null
+  - debug: null
+
+task_name: train
+seed: 0
+# Resume: a checkpoint file, or "last" for the run folder's checkpoints/last.ckpt (run again
+# with the same hydra.run.dir).
+ckpt_path: null
+# The metric a sweep (hparams_search=optuna) minimises; train() returns it.
+optimized_metric: val/rmse_norm/mean
+# Seconds of the fixed validation segment drawn in TensorBoard at each validation epoch.
+plot_seconds: 20.0
+
+hydra:
+  run:
+    dir: outputs/${task_name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/${task_name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

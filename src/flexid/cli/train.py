@@ -1,0 +1,24 @@
+"""flexid-train: train a network on a campaign's training sorties (Hydra command line).
+
+    flexid-train model=lstm data.window=100 trainer.max_epochs=30
+    flexid-train -m model=ffnn,lstm seed=1,2,3
+"""
+from __future__ import annotations
+
+import hydra
+from omegaconf import DictConfig
+
+from flexid.cli import exit_on_flexid_error
+
+
+@hydra.main(config_path="pkg://flexid.conf", config_name="train", version_base="1.3")
+@exit_on_flexid_error("flexid-train")
+def main(cfg: DictConfig) -> float | None:
+    from flexid.train import train  # after Hydra has parsed the command line: --help stays fast
+
+    metrics = train(cfg)
+    return metrics.get(cfg.optimized_metric)
+
+
+if __name__ == "__main__":
+    main()

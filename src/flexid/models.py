@@ -1,0 +1,102 @@
+"""The networks: plain ``nn.Module``s with one contract.
+
+Shape: ``(batch, window, features) -> (batch, outputs)``, in normalised units. Every model is
+built from sizes the data module reports (``input_size``, ``window``, ``output_size``), never
+from YAML, so switching ``model=ffnn|lstm|lstm_paper`` changes nothing else.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import nn
+
+
+class FFNN(nn.Module):
+    """Feedforward network of the reference study (table 2: 75 -> 150, Leaky ReLU 0.01).
+
+    With ``window`` > 1 it is a tapped-delay network: the last ``window`` samples are flattened
+    into one input vector.
+
+    Shape: ``(batch, window, input_size) -> (batch, output_size)``.
+    """
+
+    def __init__(self, input_size: int, window: int, output_size: int,
+                 hidden_sizes: Sequence[int] = (75, 150), negative_slope: float = 0.01):
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = input_size * window
+        for hidden in hidden_sizes:
+            layers += [nn.Linear(width, hidden), nn.LeakyReLU(negative_slope)]
+            width = hidden
+        layers.append(nn.Linear(width, output_size))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x.flatten(1))
+
+
+class LinearActivationLSTM(nn.Module):
+    """Stacked LSTM whose cell and hidden activations are the identity instead of tanh.
+
+    This is the reading of the study's table 3 ("Linear" activation, the Keras
+    ``LSTM(activation='linear')`` option): gates stay sigmoid, the candidate cell state and the
+    output use no squashing. Written out step by step because ``nn.LSTM`` fixes tanh.
+
+    Shape: ``(batch, window, input_size) -> (batch, window, hidden_size)``.
+    """
+
+    def __init__(self, input_size: int, hidden_size: int, num_layers: int):
+        super().__init__()
+        self.hidden_size = hidden_size
+        # One fused projection per layer for input and recurrent terms: gates i, f, g, o.
+        self.input_maps = nn.ModuleList(
+            nn.Linear(input_size if k == 0 else hidden_size, 4 * hidden_size) for k in range(num_layers))
+        self.hidden_maps = nn.ModuleList(
+            nn.Linear(hidden_size, 4 * hidden_size, bias=False) for _ in range(num_layers))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        batch, steps, _ = x.shape
+        sequence = x
+        for input_map, hidden_map in zip(self.input_maps, self.hidden_maps):
+            projected = input_map(sequence)  # all time steps at once; only the recurrence loops
+            h = x.new_zeros(batch, self.hidden_size)
+            c = x.new_zeros(batch, self.hidden_size)
+            outputs = []
+            for t in range(steps):
+                i, f, g, o = (projected[:, t] + hidden_map(h)).chunk(4, dim=1)
+                c = torch.sigmoid(f) * c + torch.sigmoid(i) * g
+                h = torch.sigmoid(o) * c
+                outputs.append(h)
+            sequence = torch.stack(outputs, dim=1)
+        return sequence
+
+
+class LSTMNet(nn.Module):
+    """Stacked LSTM with a linear read-out of the last step (table 3: 2 x 200).
+
+    ``activation="tanh"`` is the standard LSTM (the sensible default); ``"linear"`` is the
+    study's faithful preset. The window is the LSTM's memory; any length works.
+
+    Shape: ``(batch, window, input_size) -> (batch, output_size)``.
+    """
+
+    def __init__(self, input_size: int, window: int, output_size: int, hidden_size: int = 200,
+                 num_layers: int = 2, dropout: float = 0.0, activation: str = "tanh"):
+        super().__init__()
+        if activation == "tanh":
+            self.lstm = nn.LSTM(input_size, hidden_size, num_layers=num_layers, batch_first=True,
+                                dropout=dropout if num_layers > 1 else 0.0)
+        elif activation == "linear":
+            if dropout:
+                raise ValueError("the linear-activation LSTM has no dropout (the study used 0)")
+            self.lstm = LinearActivationLSTM(input_size, hidden_size, num_layers)
+        else:
+            raise ValueError(f"model.activation must be 'tanh' or 'linear', got '{activation}'")
+        self.head = nn.Linear(hidden_size, output_size)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        sequence = self.lstm(x)
+        if isinstance(sequence, tuple):  # nn.LSTM returns (output, (h, c))
+            sequence = sequence[0]
+        return self.head(sequence[:, -1])

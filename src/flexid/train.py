@@ -1,0 +1,129 @@
+"""Build a run from its composed config and train it; rebuild a trained model from a checkpoint."""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from flexid.datamodule import SortieDataModule
+from flexid.errors import ConfigError
+from flexid.normalization import Normalizer
+from flexid.plots import PredictionFigureCallback
+from flexid.training import IdentificationModule
+
+log = logging.getLogger(__name__)
+
+
+def build_module(cfg: DictConfig | dict, sizes: dict[str, int], normalizer: Normalizer,
+                 outputs, wrapping, run_info: dict | None = None) -> IdentificationModule:
+    """The network from ``cfg.model`` (a partial) and the data's sizes, wrapped in the module."""
+    cfg = OmegaConf.create(cfg) if isinstance(cfg, dict) else cfg
+    model = instantiate(cfg.model)(**sizes)
+    optim = cfg.get("optim") or {}
+    return IdentificationModule(
+        model=model, normalizer=normalizer, outputs=outputs, wrapping=wrapping,
+        optimizer=instantiate(optim["optimizer"]) if "optimizer" in optim else torch.optim.Adam,
+        scheduler=instantiate(optim["scheduler"]) if optim.get("scheduler") else None,
+        monitor=optim.get("monitor", "val/loss"), run_info=run_info)
+
+
+def _resolve_ckpt_path(cfg: DictConfig, run_dir: Path) -> str | None:
+    if cfg.ckpt_path in (None, ""):
+        return None
+    if cfg.ckpt_path == "last":
+        last = run_dir / "checkpoints" / "last.ckpt"
+        if not last.exists():
+            raise ConfigError(f"ckpt_path=last: no {last}; resume needs the interrupted run's folder "
+                              f"(pass the same hydra.run.dir=...)")
+        return str(last)
+    path = Path(cfg.ckpt_path)
+    if not path.is_file():
+        raise ConfigError(f"ckpt_path={cfg.ckpt_path}: no such checkpoint file")
+    return str(path)
+
+
+def train(cfg: DictConfig) -> dict[str, float]:
+    """Train one run; returns the final validation metrics (a sweep minimises one of them)."""
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    L.seed_everything(cfg.seed, workers=True)
+    datamodule: SortieDataModule = instantiate(cfg.data)
+    ckpt_path = _resolve_ckpt_path(cfg, run_dir)
+    datamodule.setup("fit")  # reads the sorties, checks them, fits the normalizer on training data
+    channels = datamodule.channels
+    run_info = {
+        "config": OmegaConf.to_container(cfg, resolve=True),
+        "channel_set": channels.name,
+        "feature_names": list(datamodule.feature_names),
+        "target_names": list(datamodule.target_names),
+        "outputs": list(channels.outputs),
+        "sizes": datamodule.sizes(),
+        "target_mode": datamodule.target_mode,
+        "fs_hz": datamodule.fs_hz,
+        "splits": {s: datamodule.sortie_ids(s) for s in ("train", "validation")},
+    }
+    wrapping = [channels.spec(n).wraps for n in channels.outputs]
+    module = build_module(cfg, datamodule.sizes(), datamodule.normalizer, channels.outputs, wrapping, run_info)
+
+    callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
+    callbacks.append(PredictionFigureCallback(datamodule, seconds=cfg.plot_seconds))
+    loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values()]
+    trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers)
+    for logger in loggers:
+        experiment = getattr(logger, "experiment", None)
+        if trainer.is_global_zero and hasattr(experiment, "add_text"):
+            experiment.add_text("config", f"```yaml\n{OmegaConf.to_yaml(cfg, resolve=True)}\n```")
+    trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
+
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
+    for logger in loggers:
+        logger.log_hyperparams(_flat_hparams(cfg), metrics={f"hparams/{k}": v for k, v in metrics.items()})
+    best = getattr(trainer.checkpoint_callback, "best_model_path", "")
+    log.info("run folder: %s", run_dir)
+    log.info("best checkpoint: %s", best or "(none)")
+    return metrics
+
+
+def _flat_hparams(cfg: DictConfig) -> dict[str, Any]:
+    """The settings that tell runs apart, flattened for TensorBoard's HPARAMS tab."""
+    flat: dict[str, Any] = {"model": cfg.model._target_.rsplit(".", 1)[-1], "seed": cfg.seed,
+                            "channels": cfg.channels.name}
+    for group in ("model", "data", "optim"):
+        for key, value in OmegaConf.to_container(cfg[group], resolve=True).items():
+            if key.startswith("_") or key in ("channels",):
+                continue
+            if isinstance(value, dict):
+                for sub, v in value.items():
+                    if not sub.startswith("_") and isinstance(v, (int, float, str, bool)):
+                        flat[f"{group}.{key}.{sub}"] = v
+            elif isinstance(value, (int, float, str, bool)):
+                flat[f"{group}.{key}"] = value
+            elif isinstance(value, list):
+                flat[f"{group}.{key}"] = str(value)
+    return flat
+
+
+def load_checkpoint(path) -> IdentificationModule:
+    """Rebuild a trained module from its checkpoint alone, through the safe loader
+    (``weights_only=True``: tensors and plain containers only, nothing is unpickled)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"no checkpoint at {path}")
+    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    info = checkpoint["hyper_parameters"]["run_info"]
+    channels_cfg = info["config"]["channels"]
+    from flexid.channels import ChannelSet
+
+    channels = ChannelSet.from_config(channels_cfg)
+    normalizer = Normalizer(len(info["feature_names"]), len(info["target_names"]), info["feature_names"],
+                            info["target_names"], info["target_mode"])
+    wrapping = [channels.spec(n).wraps for n in info["outputs"]]
+    module = build_module(info["config"], info["sizes"], normalizer, info["outputs"], wrapping, info)
+    module.load_state_dict(checkpoint["state_dict"])
+    module.eval()
+    return module

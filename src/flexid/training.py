@@ -1,0 +1,143 @@
+"""The one LightningModule: loss, per-channel metrics in physical units, logging, optimizers.
+
+Any network with the models' contract ``(batch, window, features) -> (batch, targets)`` plugs
+in; the module wraps it with the data's :class:`~flexid.normalization.Normalizer`, so the
+checkpoint holds weights and statistics together and predicts in physical units on its own.
+
+Metric keys are ``stage/metric/channel``: ``train/loss``, ``val/loss``, ``val/rmse/q_dps``,
+``val/rmse_norm/q_dps`` (RMSE over the channel's training std) and their mean over channels,
+``val/rmse_norm/mean``.
+Heading errors are wrapped to ±180° before squaring.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+import lightning as L
+import torch
+from torch import nn
+
+from flexid.normalization import Normalizer
+
+
+def decode_outputs(targets: torch.Tensor, target_names: Sequence[str], outputs: Sequence[str],
+                   wrapping: Sequence[bool]) -> torch.Tensor:
+    """Physical targets (sin/cos pairs for wrapping channels) -> one column per output channel,
+    wrapping channels in degrees through atan2. Torch twin of ``ChannelSet.decode_targets``."""
+    columns, k = [], 0
+    for wraps in wrapping:
+        if wraps:
+            columns.append(torch.rad2deg(torch.atan2(targets[:, k], targets[:, k + 1])))
+            k += 2
+        else:
+            columns.append(targets[:, k])
+            k += 1
+    return torch.stack(columns, dim=1)
+
+
+def wrapped_error_deg(error: torch.Tensor) -> torch.Tensor:
+    return torch.remainder(error + 180.0, 360.0) - 180.0
+
+
+class IdentificationModule(L.LightningModule):
+    """Trains a network to predict the next-step states.
+
+    ``optimizer`` and ``scheduler`` are partials (``hydra`` ``_partial_: true``): the first takes
+    the parameters, the second the optimizer. ``run_info`` is a plain dict (channel set, feature
+    and target names, window, sizes, config) saved in the checkpoint's hyper-parameters so a
+    run can be rebuilt from the checkpoint alone.
+    """
+
+    def __init__(self, model: nn.Module, normalizer: Normalizer, outputs: Sequence[str],
+                 wrapping: Sequence[bool], optimizer: Callable[..., torch.optim.Optimizer],
+                 scheduler: Callable[..., Any] | None = None, monitor: str = "val/loss",
+                 run_info: dict | None = None):
+        super().__init__()
+        self.model = model
+        self.normalizer = normalizer
+        self.outputs = tuple(outputs)
+        self.wrapping = tuple(bool(w) for w in wrapping)
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
+        self.monitor = monitor
+        self.save_hyperparameters({"run_info": run_info or {}})
+        self._sums: dict[str, dict[str, torch.Tensor]] = {}
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalised window -> normalised targets (what the loss sees)."""
+        return self.model(x)
+
+    @torch.no_grad()
+    def predict_physical(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalised window -> next-step outputs in physical units, one column per output."""
+        return self._physical(x, self.model(x))
+
+    def _physical(self, x: torch.Tensor, y_normalised: torch.Tensor) -> torch.Tensor:
+        targets = self.normalizer.absolute_targets(x, self.normalizer.denormalize_targets(y_normalised))
+        return decode_outputs(targets, self.normalizer.target_names, self.outputs, self.wrapping)
+
+    def _common_step(self, batch, stage: str) -> torch.Tensor:
+        x, y = batch
+        prediction = self.model(x)
+        loss = nn.functional.mse_loss(prediction, y)
+        self.log(f"{stage}/loss", loss, on_step=stage == "train", on_epoch=True, prog_bar=True,
+                 batch_size=x.shape[0], sync_dist=stage != "train")
+        with torch.no_grad():
+            error = self._physical(x, prediction.detach()) - self._physical(x, y)
+            wraps = torch.tensor(self.wrapping, device=error.device)
+            error = torch.where(wraps, wrapped_error_deg(error), error)
+            sums = self._sums.setdefault(stage, {"sq": torch.zeros(error.shape[1], dtype=torch.float64, device=error.device),
+                                                 "n": torch.zeros((), dtype=torch.float64, device=error.device)})
+            sums["sq"] += (error.double() ** 2).sum(dim=0)
+            sums["n"] += error.shape[0]
+        return loss
+
+    def _log_channel_metrics(self, stage: str) -> None:
+        sums = self._sums.pop(stage, None)
+        if sums is None or sums["n"] == 0:
+            return
+        sq, n = sums["sq"], sums["n"]
+        if self.trainer.world_size > 1:  # exact pooled RMSE over all ranks
+            sq, n = self.all_gather(sq).sum(0), self.all_gather(n).sum()
+        rmse = torch.sqrt(sq / n)
+        scales = self._output_scales()
+        normalised = []
+        for name, value, scale in zip(self.outputs, rmse, scales):
+            self.log(f"{stage}/rmse/{name}", value.float(), rank_zero_only=True)
+            if scale is not None:
+                normalised.append(value / scale)
+                self.log(f"{stage}/rmse_norm/{name}", normalised[-1].float(), rank_zero_only=True)
+        self.log(f"{stage}/rmse_norm/mean", torch.stack(normalised).mean().float(),
+                 prog_bar=stage == "val", rank_zero_only=True)
+
+    def _output_scales(self) -> list[float | None]:
+        """Training std of each output's current value (every output is also an input), for the
+        dimensionless RMSE; None for heading, which enters as sin/cos and has no std in degrees."""
+        names, stds = self.normalizer.feature_names, self.normalizer.feature_std
+        return [None if wraps or name not in names else float(stds[names.index(name)])
+                for name, wraps in zip(self.outputs, self.wrapping)]
+
+    def training_step(self, batch, batch_idx):
+        return self._common_step(batch, "train")
+
+    def validation_step(self, batch, batch_idx):
+        self._common_step(batch, "val")
+
+    def test_step(self, batch, batch_idx):
+        self._common_step(batch, "test")
+
+    def on_train_epoch_end(self):
+        self._log_channel_metrics("train")
+
+    def on_validation_epoch_end(self):
+        self._log_channel_metrics("val")
+
+    def on_test_epoch_end(self):
+        self._log_channel_metrics("test")
+
+    def configure_optimizers(self):
+        optimizer = self.optimizer_factory(params=self.parameters())
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = self.scheduler_factory(optimizer=optimizer)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "monitor": self.monitor}}
