@@ -48,7 +48,7 @@ from torch.utils.data.distributed import DistributedSampler
 from typing_extensions import override
 
 from flexid.channels import ChannelSet, load_channel_set
-from flexid.errors import ConfigError, SortieFileError
+from flexid.errors import ConfigError, MissingChannelsError
 from flexid.normalization import TARGET_MODES, Normalizer
 from flexid.sortie_file import read_sortie
 from flexid.windows import window_starts
@@ -411,11 +411,9 @@ class SortieDataModule(L.LightningDataModule):
     def _read(self, sortie_id: str, path: Path) -> _SortieArrays:
         try:
             sortie = read_sortie(path, channel_set=self.channels)
-        except SortieFileError as error:
-            if f"channel set '{self.channels.name}' needs them" in error.problem:
-                raise ConfigError(f"sortie '{sortie_id}' cannot feed channel set '{self.channels.name}': "
-                                  f"{error}") from error
-            raise
+        except MissingChannelsError as error:
+            raise ConfigError(f"sortie '{sortie_id}' cannot feed channel set '{self.channels.name}': "
+                              f"{error}") from error
         return _SortieArrays(sortie_id, path, sortie.fs_hz, sortie.time_s, self.channels.features(sortie.frame),
                              self.channels.targets(sortie.frame), [tuple(s) for s in sortie.segments])
 

@@ -23,3 +23,7 @@ class SortieFileError(FlexidError):
 
 class ConfigError(FlexidError):
     """A setting that cannot work, caught before any work starts."""
+
+
+class MissingChannelsError(SortieFileError):
+    """A readable sortie file that lacks topics or channels a channel set needs."""

@@ -54,7 +54,7 @@ from mcap.records import (
 )
 
 from flexid.channels import ChannelSet, load_channel_set
-from flexid.errors import ChannelError, SortieFileError
+from flexid.errors import ChannelError, MissingChannelsError, SortieFileError
 from flexid.sortie import GAP_FACTOR, Sortie, SortieWarning, continuous_segments
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -704,10 +704,10 @@ def _assemble(path, topics: dict[int, _Topic], data: dict[int, _TopicData], meta
         needed_topics = {channel_set.topic(n) for n in channel_set.required}
         missing_topics = sorted(needed_topics - set(by_topic))
         if missing_topics:
-            raise SortieFileError(path, f"topic(s) {missing_topics} missing; channel set '{channel_set.name}' needs them")
+            raise MissingChannelsError(path, f"topic(s) {missing_topics} missing; channel set '{channel_set.name}' needs them")
         missing = [n for n in channel_set.required if n not in present]
         if missing:
-            raise SortieFileError(path, f"channel(s) {missing} missing; channel set '{channel_set.name}' needs them")
+            raise MissingChannelsError(path, f"channel(s) {missing} missing; channel set '{channel_set.name}' needs them")
 
     for name, (topic, seq, log_time, _) in by_topic.items():
         steps = np.diff(log_time)

@@ -84,9 +84,25 @@ def train(cfg: DictConfig) -> dict[str, float]:
     for logger in loggers:
         logger.log_hyperparams(_flat_hparams(cfg), metrics={f"hparams/{k}": v for k, v in metrics.items()})
     best = getattr(trainer.checkpoint_callback, "best_model_path", "")
-    log.info("run folder: %s", run_dir)
-    log.info("best checkpoint: %s", best or "(none)")
+    if trainer.is_global_zero:
+        print(metrics_table(metrics, channels.outputs, title=f"{cfg.model._target_.rsplit('.', 1)[-1]}: "
+                            f"validation after {trainer.current_epoch} epoch(s)"))
+        print(f"run folder: {run_dir}\nbest checkpoint: {best or '(none)'}")
     return metrics
+
+
+def metrics_table(metrics: dict[str, float], outputs, title: str) -> str:
+    """Validation RMSE per output channel, physical and relative to the channel's training std."""
+    lines = [title, f"  {'channel':<14} {'RMSE':>10} {'RMSE/std':>9}"]
+    for name in outputs:
+        rmse = metrics.get(f"val/rmse/{name}")
+        relative = metrics.get(f"val/rmse_norm/{name}")
+        if rmse is not None:
+            lines.append(f"  {name:<14} {rmse:>10.4g} {relative:>9.3f}" if relative is not None
+                         else f"  {name:<14} {rmse:>10.4g} {'':>9}")
+    if "val/rmse_norm/mean" in metrics:
+        lines.append(f"  {'mean':<14} {'':>10} {metrics['val/rmse_norm/mean']:>9.3f}")
+    return "\n".join(lines)
 
 
 def _flat_hparams(cfg: DictConfig) -> dict[str, Any]:

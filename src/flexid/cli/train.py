@@ -5,6 +5,8 @@
 """
 from __future__ import annotations
 
+import logging
+
 import hydra
 from omegaconf import DictConfig
 
@@ -16,6 +18,9 @@ from flexid.cli import exit_on_flexid_error
 def main(cfg: DictConfig) -> float | None:
     from flexid.train import train  # after Hydra has parsed the command line: --help stays fast
 
+    # Lightning prints through its own console handler; Hydra's root handler would repeat it.
+    for name in ("lightning.pytorch", "lightning.fabric"):
+        logging.getLogger(name).propagate = False
     metrics = train(cfg)
     return metrics.get(cfg.optimized_metric)
 
