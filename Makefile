@@ -17,9 +17,18 @@ $(STAMP): pyproject.toml setup.py constraints.txt
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test]'
 	touch $@
 
+DEMO := outputs/demo
+
+# The main job: the simulated campaign (generated on first use), its inspection table, then a
+# brief training of each model family on the training sorties with validation metrics.
 demo: $(STAMP)
 	@test -f $(CAMPAIGN)/manifest.yaml || $(BIN)/flexid-simulate out_dir=$(CAMPAIGN)
-	$(BIN)/flexid-data inspect $(CAMPAIGN)
+	$(BIN)/flexid-data inspect --brief $(CAMPAIGN)
+	rm -rf $(DEMO)
+	$(BIN)/flexid-train model=ffnn trainer.max_epochs=5 hydra.run.dir=$(DEMO)/ffnn
+	$(BIN)/flexid-train model=lstm trainer.max_epochs=2 trainer.limit_train_batches=120 \
+		trainer.limit_val_batches=60 hydra.run.dir=$(DEMO)/lstm
+	@echo "TensorBoard: $(BIN)/tensorboard --logdir $(DEMO)   (then open http://localhost:6006)"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow"

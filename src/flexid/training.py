@@ -20,8 +20,7 @@ from torch import nn
 from flexid.normalization import Normalizer
 
 
-def decode_outputs(targets: torch.Tensor, target_names: Sequence[str], outputs: Sequence[str],
-                   wrapping: Sequence[bool]) -> torch.Tensor:
+def decode_outputs(targets: torch.Tensor, wrapping: Sequence[bool]) -> torch.Tensor:
     """Physical targets (sin/cos pairs for wrapping channels) -> one column per output channel,
     wrapping channels in degrees through atan2. Torch twin of ``ChannelSet.decode_targets``."""
     columns, k = [], 0
@@ -73,8 +72,8 @@ class IdentificationModule(L.LightningModule):
         return self._physical(x, self.model(x))
 
     def _physical(self, x: torch.Tensor, y_normalised: torch.Tensor) -> torch.Tensor:
-        targets = self.normalizer.absolute_targets(x, self.normalizer.denormalize_targets(y_normalised))
-        return decode_outputs(targets, self.normalizer.target_names, self.outputs, self.wrapping)
+        targets = self.normalizer.absolute_targets(x, y_normalised)  # denormalises, adds the state in increment mode
+        return decode_outputs(targets, self.wrapping)
 
     def _common_step(self, batch, stage: str) -> torch.Tensor:
         x, y = batch
