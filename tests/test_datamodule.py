@@ -104,7 +104,7 @@ def test_hydra_builds_it_from_the_data_config(campaign):
     from hydra.utils import instantiate
 
     with initialize_config_module("flexid.conf", version_base="1.3"):
-        cfg = compose(overrides=["+data=campaign", "+channels=rigid", f"data.data_dir={campaign}", "data.window=50"])
+        cfg = compose("train", overrides=["channels=rigid", f"data.data_dir={campaign}", "data.window=50"])
     dm = instantiate(cfg.data)
     assert isinstance(dm, SortieDataModule) and dm.sizes() == {"input_size": 19, "output_size": 14, "window": 50}
 

@@ -6,8 +6,17 @@ model_checkpoint:
   monitor: val/loss
   mode: min
   save_top_k: 1
-  save_last: true
+  save_last: false            # last.ckpt comes from resume_checkpoint below
   every_n_train_steps: null   # set to checkpoint mid-epoch (long epochs, pre-emptible machines)
+# last.ckpt for ckpt_path=last. A separate, unmonitored callback: Lightning defers a monitored
+# callback's mid-epoch saves until its metric exists, so a run killed in epoch 0 would lose all.
+resume_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${hydra:runtime.output_dir}/checkpoints
+  monitor: null
+  save_top_k: 0
+  save_last: true
+  every_n_train_steps: ${callbacks.model_checkpoint.every_n_train_steps}
 early_stopping:
   _target_: lightning.pytorch.callbacks.EarlyStopping
   monitor: val/loss

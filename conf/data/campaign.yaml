@@ -16,4 +16,4 @@ batch_size: 256
 shuffle: true
 memory_map: false            # true: cache per-sortie arrays as .npy and memory-map them (big campaigns)
 cache_dir: null              # null: <data_dir>/.flexid-cache
-seed: 0
+seed: ${seed}                 # the run's seed: a seed sweep also reshuffles

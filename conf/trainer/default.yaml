@@ -9,3 +9,6 @@ log_every_n_steps: 20
 enable_progress_bar: true
 enable_model_summary: true
 check_val_every_n_epoch: 1
+limit_train_batches: null   # null: all; an int caps batches per epoch, a float takes a fraction
+limit_val_batches: null
+limit_test_batches: null

@@ -59,12 +59,14 @@ class LinearActivationLSTM(nn.Module):
         batch, steps, _ = x.shape
         sequence = x
         for input_map, hidden_map in zip(self.input_maps, self.hidden_maps):
-            projected = input_map(sequence)  # all time steps at once; only the recurrence loops
+            # All time steps at once; only the recurrence loops. unbind, not projected[:, t]: the
+            # backward of each slice would zero-fill and add a full (batch, steps, 4h) tensor.
+            projected = input_map(sequence).unbind(1)
             h = x.new_zeros(batch, self.hidden_size)
             c = x.new_zeros(batch, self.hidden_size)
             outputs = []
             for t in range(steps):
-                i, f, g, o = (projected[:, t] + hidden_map(h)).chunk(4, dim=1)
+                i, f, g, o = (projected[t] + hidden_map(h)).chunk(4, dim=1)
                 c = torch.sigmoid(f) * c + torch.sigmoid(i) * g
                 h = torch.sigmoid(o) * c
                 outputs.append(h)

@@ -83,6 +83,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
     for logger in loggers:
         logger.log_hyperparams(_flat_hparams(cfg), metrics={f"hparams/{k}": v for k, v in metrics.items()})
+        logger.finalize("success")  # fit() closed the writer; log_hyperparams reopened it: flush and close
     best = getattr(trainer.checkpoint_callback, "best_model_path", "")
     if trainer.is_global_zero:
         print(metrics_table(metrics, channels.outputs, title=f"{cfg.model._target_.rsplit('.', 1)[-1]}: "
