@@ -9,7 +9,8 @@ synthetic campaign in a temp folder (eolo channels, 48 features, 14 targets). Fo
 and batch size it times, per batch, after a warm-up:
 
 - data: the training loader alone (gather + normalised windows);
-- compute: forward + MSE + backward + Adam step on one batch already in memory;
+- compute: forward + MSE + backward + optimizer step (conf/optim/adam.yaml: fused Adam) on one
+  batch already in memory;
 - full step: both, as a plain loop over the loader;
 - lightning: ``Trainer.fit`` on the same module, no logger, no checkpoints, no validation.
 
@@ -32,7 +33,10 @@ import pandas as pd
 import torch
 import yaml
 
+from omegaconf import OmegaConf
+
 from flexid.channels import load_channel_set
+from flexid.config import compose
 from flexid.datamodule import SortieDataModule
 from flexid.sortie import Sortie
 from flexid.sortie_file import write_sortie
@@ -112,11 +116,14 @@ def measure(folder: Path, model_cfg: dict, window: int, batch_size: int, n: int)
     dm.setup("fit")
     channels = dm.channels
 
+    # The optimizer a run uses (conf/optim/adam.yaml); no scheduler: nothing is validated here.
+    optim_cfg = {"optimizer": OmegaConf.to_container(compose("train").optim.optimizer)}
+
     def fresh_module():
         torch.manual_seed(0)
-        module = build_module({"model": model_cfg}, dm.sizes(), dm.normalizer, channels.outputs,
-                              [channels.spec(o).wraps for o in channels.outputs])
-        return module, torch.optim.Adam(module.parameters(), lr=1e-3)
+        module = build_module({"model": model_cfg, "optim": optim_cfg}, dm.sizes(), dm.normalizer,
+                              channels.outputs, [channels.spec(o).wraps for o in channels.outputs])
+        return module, module.configure_optimizers()
 
     def step(module, optimizer, x, y):
         optimizer.zero_grad(set_to_none=True)
