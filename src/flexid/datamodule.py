@@ -48,6 +48,7 @@ from torch.utils.data.distributed import DistributedSampler
 from typing_extensions import override
 
 from flexid.channels import ChannelSet, load_channel_set
+from flexid.atomic import write_atomic
 from flexid.errors import ConfigError, MissingChannelsError
 from flexid.normalization import TARGET_MODES, Normalizer
 from flexid.sortie_file import read_sortie
@@ -436,10 +437,10 @@ class SortieDataModule(L.LightningDataModule):
             arrays = self._read(sortie_id, path)
             folder.mkdir(parents=True, exist_ok=True)
             for name in ("features", "targets", "time_s"):
-                _write_atomic(folder / f"{sortie_id}.{name}.npy", lambda f, a=getattr(arrays, name): np.save(f, a))
+                write_atomic(folder / f"{sortie_id}.{name}.npy", lambda f, a=getattr(arrays, name): np.save(f, a))
             info = {"source": source, "fs_hz": arrays.fs_hz, "segments": arrays.segments}
             # Written last: a cache without its .json is incomplete and gets rebuilt.
-            _write_atomic(info_path, lambda f: f.write(json.dumps(info).encode()))
+            write_atomic(info_path, lambda f: f.write(json.dumps(info).encode()))
         open_map = lambda name: np.load(folder / f"{sortie_id}.{name}.npy", mmap_mode="r")  # noqa: E731
         return _SortieArrays(sortie_id, path, float(info["fs_hz"]), np.asarray(open_map("time_s")),
                              open_map("features"), open_map("targets"), [tuple(s) for s in info["segments"]])
@@ -605,11 +606,3 @@ class SortieDataModule(L.LightningDataModule):
             measured = self.channels.decode_targets(self._data_normalizer.absolute_targets(x, y).numpy())
         measured.index = pd.Index(time_s, name="time_s")
         return SegmentWindows(sortie.id, (a, b), np.asarray(time_s), x, y, measured)
-
-
-def _write_atomic(path: Path, write) -> None:
-    """Write through a temporary file and rename, so a reader (or another rank) never sees half a file."""
-    tmp = path.with_name(f"{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as stream:
-        write(stream)
-    os.replace(tmp, path)

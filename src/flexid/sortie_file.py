@@ -21,9 +21,7 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import struct
-import tempfile
 import warnings
 import zlib
 from dataclasses import dataclass, field
@@ -44,7 +42,6 @@ from mcap.records import (
     Chunk,
     ChunkIndex,
     DataEnd,
-    Footer,
     Header,
     Metadata,
     MetadataIndex,
@@ -53,6 +50,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
+from flexid.atomic import write_atomic
 from flexid.channels import ChannelSet, load_channel_set
 from flexid.errors import ChannelError, MissingChannelsError, SortieFileError
 from flexid.sortie import GAP_FACTOR, Sortie, SortieWarning, continuous_segments
@@ -276,18 +274,8 @@ def write_sortie(path, sortie: Sortie, channel_set: ChannelSet | None = None, ch
     log_time = start_ns + np.rint(time_s * 1e9).astype(np.int64)
     sequence = _sequence_numbers(time_s, fs_hz)
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as stream:
-            _write_mcap(stream, frame, by_topic, metadata, sortie.attachments, log_time, sequence, chunk_bytes)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    return path
+    return write_atomic(path, lambda stream: _write_mcap(stream, frame, by_topic, metadata, sortie.attachments,
+                                                         log_time, sequence, chunk_bytes))
 
 
 class _Counter:

@@ -1,6 +1,5 @@
 """Shared, session-scoped simulations: each is a few seconds of numba time once compiled
 (the first run of a fresh checkout also compiles the kernel, ~20-40 s, cached afterwards)."""
-import numpy as np
 import pytest
 
 from flexid.simulator.aircraft import Aircraft, pack_parameters

@@ -1,7 +1,6 @@
 """Dryden turbulence statistics and the flight-test input shapes."""
 import numpy as np
 import pytest
-from scipy import signal
 
 from flexid.simulator.maneuvers import (MANEUVERS, doublet, log_sweep, make_maneuver, schroeder_multisines,
                                         three_two_one_one)

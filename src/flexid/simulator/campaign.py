@@ -16,8 +16,6 @@ import datetime as dt
 import hashlib
 import json
 import logging
-import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -27,6 +25,7 @@ import pandas as pd
 import yaml
 from scipy import signal
 
+from flexid.atomic import write_atomic
 from flexid.errors import ConfigError
 from flexid.simulator import autopilot as ap
 from flexid.simulator.aircraft import Aircraft, pack_parameters
@@ -329,17 +328,7 @@ def campaign_fingerprint(cfg: dict) -> str:
 
 
 def _write_yaml_atomic(path: Path, content: dict) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as stream:
-            yaml.safe_dump(content, stream, sort_keys=False)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; the manifest is for everyone
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(path, lambda stream: stream.write(yaml.safe_dump(content, sort_keys=False).encode()))
 
 
 def check_output_dir(out_dir: Path, fingerprint: str, overwrite: bool) -> bool:

@@ -20,8 +20,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from flexid.channels import wrap_deg
+
 from flexid.simulator.dynamics import AUX_ETA_DDOT, AUX_FX, AUX_PDOT
-from flexid.simulator.state import X_ALT, X_ETA, X_LH, X_P, X_PHI, X_PSI, X_THETA
+from flexid.simulator.state import X_ALT, X_ETA, X_LH, X_P, X_PHI, X_PSI
 from flexid.simulator.structure import Structure
 
 RIGHT_WING = [f"a{k:02d}z_mps2" for k in range(1, 9)] + ["a09y_mps2", "a09z_mps2"]
@@ -153,6 +155,5 @@ def add_noise(channels: dict[str, np.ndarray], noise: NoiseModel, fs_hz: float, 
         out[name] += noise.accel_bias_mps2 * rng.standard_normal()
     out["altitude_m"] += np.cumsum(rng.standard_normal(n)) * noise.baro_drift_m_per_sqrt_s * np.sqrt(dt)
     out["throttle_pct"] = np.clip(out["throttle_pct"], 0.0, 100.0)
-    psi = np.mod(out["psi_deg"] + 180.0, 360.0) - 180.0
-    out["psi_deg"] = np.where(psi == -180.0, 180.0, psi)
+    out["psi_deg"] = wrap_deg(out["psi_deg"])
     return out
