@@ -79,11 +79,13 @@ class Sortie:
     def time_s(self) -> np.ndarray:
         return self.frame.index.to_numpy(dtype=np.float64)
 
-    def find_segments(self, warn: bool = True, source: str | None = None) -> list[tuple[int, int]]:
-        """Continuous segments of this sortie's frame; warns about gaps and NaN rows."""
+    def find_segments(self, warn: bool = True, source: str | None = None,
+                      sequence: np.ndarray | None = None) -> list[tuple[int, int]]:
+        """Continuous segments of this sortie's frame; warns about gaps and NaN rows.
+        ``sequence``: the logger's frame counter, when the file has one (a jump is a gap too)."""
         values = self.frame.to_numpy(dtype=np.float64, na_value=np.nan)
         nan_rows = np.isnan(values).any(axis=1) if values.size else np.zeros(len(self.frame), bool)
-        segments = continuous_segments(self.time_s, self.fs_hz, valid=~nan_rows)
+        segments = continuous_segments(self.time_s, self.fs_hz, valid=~nan_rows, sequence=sequence)
         if warn:
             where = source or f"sortie '{self.id}'"
             if nan_rows.any():
@@ -94,7 +96,10 @@ class Sortie:
                     SortieWarning,
                     stacklevel=2,
                 )
-            gaps = int((np.diff(self.time_s) > GAP_FACTOR / self.fs_hz).sum())
+            jumps = np.diff(self.time_s) > GAP_FACTOR / self.fs_hz
+            if sequence is not None:
+                jumps |= np.diff(np.asarray(sequence, dtype=np.int64)) != 1
+            gaps = int(jumps.sum())
             if gaps:
                 warnings.warn(
                     f"{where}: {gaps} logging gap(s); {len(segments)} continuous segments",

@@ -53,7 +53,7 @@ from mcap.records import (
 from flexid.atomic import write_atomic
 from flexid.channels import ChannelSet, load_channel_set
 from flexid.errors import ChannelError, MissingChannelsError, SortieFileError
-from flexid.sortie import GAP_FACTOR, Sortie, SortieWarning, continuous_segments
+from flexid.sortie import GAP_FACTOR, Sortie, SortieWarning
 
 MAGIC = b"\x89MCAP0\r\n"
 FORMAT_VERSION = "flexid-sortie/1"
@@ -767,30 +767,11 @@ def read_sortie(path, channel_set: ChannelSet | None = None) -> Sortie:
 
 
 def _make_sortie(path, metadata, frame, sequence, attachments) -> Sortie:
-    values = frame.to_numpy(dtype=np.float64)
-    nan_rows = np.isnan(values).any(axis=1)
-    uses_sequence = sequence is not None and np.any(sequence != 0)
-    segments = continuous_segments(frame.index.to_numpy(), float(metadata["fs_hz"]), valid=~nan_rows,
-                                   sequence=sequence if uses_sequence else None)
-    sortie_id = str(metadata.get("sortie_id", Path(path).stem))
-    sortie = Sortie(id=sortie_id, metadata=metadata, frame=frame, segments=segments, attachments=attachments)
-    if nan_rows.any():
-        bad = frame.columns[np.isnan(values).any(axis=0)].tolist()
-        warnings.warn(f"{path}: {int(nan_rows.sum())} samples hold NaN (channels {bad}); the sortie is split around them",
-                      SortieWarning, stacklevel=3)
-    gaps = len(segments) - 1 - _nan_breaks(nan_rows)
-    if gaps > 0:
-        warnings.warn(f"{path}: {gaps} logging gap(s); {len(segments)} continuous segments", SortieWarning, stacklevel=3)
+    sortie = Sortie(id=str(metadata.get("sortie_id", Path(path).stem)), metadata=metadata, frame=frame,
+                    segments=[], attachments=attachments)
+    uses_sequence = sequence is not None and np.any(sequence != 0)  # other writers may leave it 0
+    sortie.segments = sortie.find_segments(source=str(path), sequence=sequence if uses_sequence else None)
     return sortie
-
-
-def _nan_breaks(nan_rows: np.ndarray) -> int:
-    """Number of NaN runs strictly inside the data (each adds one segment)."""
-    if not nan_rows.any():
-        return 0
-    runs_start = np.flatnonzero(nan_rows & ~np.r_[False, nan_rows[:-1]])
-    runs_stop = np.flatnonzero(nan_rows & ~np.r_[nan_rows[1:], False])
-    return int(((runs_start > 0) & (runs_stop < len(nan_rows) - 1)).sum())
 
 
 def list_sorties(directory) -> list[Path]:
