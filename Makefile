@@ -20,14 +20,16 @@ $(STAMP): pyproject.toml setup.py constraints.txt
 DEMO := outputs/demo
 
 # The main job: the simulated campaign (generated on first use), its inspection table, then a
-# brief training of each model family on the training sorties with validation metrics.
+# brief training of each model family on the training sorties with validation metrics. The LSTM
+# (~700 training samples/s on two cores) sees every 20th training window each epoch: all of the
+# training flights, thinned, rather than the first few hundred batches; it validates on all of
+# the validation sortie.
 demo: $(STAMP)
 	@test -f $(CAMPAIGN)/manifest.yaml || $(BIN)/flexid-simulate out_dir=$(CAMPAIGN)
 	$(BIN)/flexid-data inspect --brief $(CAMPAIGN)
 	rm -rf $(DEMO)
 	$(BIN)/flexid-train model=ffnn trainer.max_epochs=5 hydra.run.dir=$(DEMO)/ffnn
-	$(BIN)/flexid-train model=lstm trainer.max_epochs=2 trainer.limit_train_batches=120 \
-		trainer.limit_val_batches=60 hydra.run.dir=$(DEMO)/lstm
+	$(BIN)/flexid-train model=lstm trainer.max_epochs=3 data.stride=20 hydra.run.dir=$(DEMO)/lstm
 	@echo "TensorBoard: $(BIN)/tensorboard --logdir $(DEMO)   (then open http://localhost:6006)"
 
 test: $(STAMP)

@@ -14,7 +14,8 @@ and batch size it times, per batch, after a warm-up:
 - full step: both, as a plain loop over the loader;
 - lightning: ``Trainer.fit`` on the same module, no logger, no checkpoints, no validation.
 
-Then the FFNN's ceiling: FLOPs per sample (2 * sum(in * out) forward, x3 for forward + backward)
+Then the FFNN's ceiling: FLOPs per sample (2 * sum(in * out) forward, about as much again for
+the weight gradients and for the input gradients of all layers but the first)
 over the float32 matmul rate measured here, for one large ``torch.mm`` and for the FFNN's own
 layer shapes, and the full step's fraction of it. Figures swing with machine load (torch's
 parallel kernels suffer most on a busy machine): compare figures from one run. Nothing asserted.
@@ -167,7 +168,9 @@ def matmul_flops(m: int, k: int, n: int, seconds: float = 0.5) -> float:
 def ffnn_ceiling(batch_size: int, full_step_s: float, sizes=(48, 75, 150, 14)) -> None:
     layers = list(zip(sizes[:-1], sizes[1:]))
     forward = 2 * sum(i * o for i, o in layers)
-    per_sample = 3 * forward  # backward: the input gradient and the weight gradient, one matmul each
+    # Backward: one matmul for each layer's weight gradient, one for its input gradient except the
+    # first layer's (the data needs none, and autograd skips it).
+    per_sample = 2 * forward + 2 * sum(i * o for i, o in layers[1:])
     large = matmul_flops(2048, 2048, 2048)
     layer_s = sum(2.0 * batch_size * i * o / matmul_flops(batch_size, i, o, 0.2) for i, o in layers)
     own = 2.0 * batch_size * sum(i * o for i, o in layers) / layer_s  # the forward layers' combined rate
@@ -186,6 +189,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[256, 1024])
+    parser.add_argument("--ffnn-only", action="store_true", help="skip the (slow) LSTMs")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -198,7 +202,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         write_campaign(folder)
-        for label, model_cfg, window, n in NETWORKS:
+        for label, model_cfg, window, n in NETWORKS[:1] if args.ffnn_only else NETWORKS:
             print(f"\n{label}")
             print(f"  {'batch':>5}  {'stage':<10} {'ms/batch':>9} {'samples/s':>11}")
             for batch_size in args.batch_sizes:

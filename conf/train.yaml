@@ -21,8 +21,11 @@ seed: 0
 # Resume: a checkpoint file, or "last" for the run folder's checkpoints/last.ckpt (run again
 # with the same hydra.run.dir).
 ckpt_path: null
-# The metric a sweep (hparams_search=optuna) minimises; train() returns it.
+# The metric that picks the best epoch: the best checkpoint and early stopping monitor it, and
+# train() returns the best epoch's value (what a sweep, hparams_search=optuna, minimises).
 optimized_metric: val/rmse_norm/mean
+# torch intra-op threads; null keeps torch's default (one per core).
+threads: null
 # Seconds of the fixed validation segment drawn in TensorBoard at each validation epoch.
 plot_seconds: 20.0
 

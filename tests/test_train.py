@@ -249,6 +249,20 @@ def test_training_is_deterministic_given_the_seed(campaign, tmp_path):
     assert not all(torch.equal(runs["a"][k], runs["c"][k]) for k in runs["a"])
 
 
+def test_train_returns_the_best_epoch_and_the_best_checkpoint_holds_it(campaign, tmp_path):
+    """A sweep scores a trial by its best validation epoch, the one its best checkpoint holds,
+    not by wherever the last epoch landed. A learning rate this high makes the epochs jump."""
+    run_dir = tmp_path / "run"
+    metrics, module = train_in_process(run_dir, campaign, "debug=fast", "trainer.max_epochs=4",
+                                       "optim.optimizer.lr=0.05", "callbacks.early_stopping.patience=10")
+    logged = [event.value for event in tensorboard_events(run_dir).Scalars("val/rmse_norm/mean")]
+    assert len(logged) == 4
+    assert metrics["val/rmse_norm/mean"] == pytest.approx(min(logged), rel=1e-6)
+    best_epoch = int(np.argmin(logged))
+    (best,) = (run_dir / "checkpoints").glob("best-*.ckpt")
+    assert best.name == f"best-epoch{best_epoch:03d}.ckpt"
+
+
 # ---- bad settings fail at start-up, plainly ------------------------------------------------------
 
 BAD_SETTINGS = {

@@ -78,3 +78,24 @@ def test_decode_and_wrap_helpers():
     t = torch.tensor([[5.0, np.sin(np.deg2rad(-90.0)), np.cos(np.deg2rad(-90.0))]])
     np.testing.assert_allclose(decode_outputs(t, WRAPPING).numpy(), [[5.0, -90.0]], atol=1e-5)
     np.testing.assert_allclose(wrapped_error_deg(torch.tensor([358.0, -358.0, 10.0])).numpy(), [-2.0, 2.0, 10.0])
+
+
+@pytest.mark.parametrize("mode", ["absolute", "increment"])
+def test_channel_errors_match_decoding_both_sides(mode):
+    """The per-step shortcut (normalised error times target std, atan2 only for heading) equals
+    decoding prediction and target fully and subtracting, with heading between plain channels."""
+    outputs, wrapping = ("airspeed_mps", "psi_deg", "q_dps"), (False, True, False)
+    names = ("airspeed_mps", "psi_sin", "psi_cos", "q_dps")
+    norm = Normalizer(4, 4, names, names, target_mode=mode)
+    generator = torch.Generator().manual_seed(0)
+    for buffer in (norm.feature_mean, norm.target_mean):
+        buffer[:] = torch.randn(4, generator=generator)
+    for buffer in (norm.feature_std, norm.target_std):
+        buffer[:] = torch.rand(4, generator=generator) + 0.5
+    norm.target_source[:] = torch.arange(4)
+    module = IdentificationModule(nn.Identity(), norm, outputs, wrapping, optimizer=torch.optim.SGD)
+    x = torch.randn(64, 3, 4, generator=generator)
+    prediction, y = torch.randn(64, 4, generator=generator), torch.randn(64, 4, generator=generator)
+    expected = module._physical(x, prediction) - module._physical(x, y)
+    expected[:, 1] = wrapped_error_deg(expected[:, 1])
+    torch.testing.assert_close(module._channel_errors(x, prediction, y), expected, atol=1e-3, rtol=1e-4)

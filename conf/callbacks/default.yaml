@@ -3,7 +3,7 @@ model_checkpoint:
   dirpath: ${hydra:runtime.output_dir}/checkpoints
   filename: "best-epoch{epoch:03d}"
   auto_insert_metric_name: false
-  monitor: val/loss
+  monitor: ${optimized_metric}
   mode: min
   save_top_k: 1
   save_last: false            # last.ckpt comes from resume_checkpoint below
@@ -19,7 +19,7 @@ resume_checkpoint:
   every_n_train_steps: ${callbacks.model_checkpoint.every_n_train_steps}
 early_stopping:
   _target_: lightning.pytorch.callbacks.EarlyStopping
-  monitor: val/loss
+  monitor: ${optimized_metric}
   mode: min
   patience: 6
 learning_rate_monitor:

@@ -22,5 +22,5 @@ data:
 
 trainer:
   # ~350 steps an epoch at batch 256; the FFNN converges in tens of epochs and early stopping
-  # (patience 6 on val/loss) usually ends the run well before this cap.
+  # (patience 6 on optimized_metric, val/rmse_norm/mean) usually ends the run well before this cap.
   max_epochs: 100

@@ -5,7 +5,7 @@
 # Each trial is one run folder under the sweep folder (multirun/train/<date>/<trial number>/);
 # the best parameters and value land in <sweep folder>/optimization_results.yaml.
 # The objective is `optimized_metric`, the validation metric flexid-train returns (lower is
-# better), measured at the trial's last validation epoch.
+# better), at the trial's best validation epoch (the one its best checkpoint holds).
 # The LSTM's knobs differ (one width, a window): use hparams_search=optuna_lstm.
 # A parameter given on the command line with sweep syntax joins the search space or replaces
 # one of it ('data.batch_size=choice(128,256,512)'); a plain value fixes it (optim.optimizer.lr=1e-3).

@@ -145,16 +145,23 @@ class Normalizer(nn.Module):
         """Network targets → physical units (an increment in increment mode)."""
         return targets * self.target_std + self.target_mean
 
-    def absolute_targets(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    def absolute_targets(self, x: torch.Tensor, y: torch.Tensor, columns: torch.Tensor | None = None) -> torch.Tensor:
         """The absolute state at the target row, in physical units (ψ still as sin, cos).
 
         ``x``: normalised inputs ``(batch, window, n_features)``; ``y``: normalised targets or
         predictions ``(batch, n_targets)``. In increment mode the state at the window's last row
-        (read from ``x``) is added to the denormalised increment.
+        (read from ``x``) is added to the denormalised increment. ``columns`` (target indices)
+        restricts both ``y`` and the result to those targets.
         """
-        y = self.denormalize_targets(y)
+        if columns is None:
+            y = self.denormalize_targets(y)
+            source = self.target_source
+        else:
+            y = y[..., columns] * self.target_std[columns] + self.target_mean[columns]
+            source = self.target_source[columns]
         if self.target_mode == "increment":
-            y = y + self.denormalize_inputs(x[..., -1, :])[..., self.target_source]
+            current = x[..., -1, source] * self.feature_std[source] + self.feature_mean[source]
+            y = y + current
         return y
 
     def extra_repr(self) -> str:

@@ -48,9 +48,34 @@ def _resolve_ckpt_path(cfg: DictConfig, run_dir: Path) -> str | None:
     return str(path)
 
 
+class BestValidationMetrics(L.Callback):
+    """Keeps every ``val/`` metric of the validation epoch where ``monitor`` was lowest: the
+    epoch the best checkpoint holds (its callback monitors the same metric), and what a sweep
+    should score a trial by, rather than wherever the last epoch happened to land."""
+
+    def __init__(self, monitor: str):
+        self.monitor, self.best, self.epoch = monitor, None, None
+
+    def on_validation_end(self, trainer, pl_module):
+        if trainer.sanity_checking or self.monitor not in trainer.callback_metrics:
+            return
+        metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
+        if self.best is None or metrics[self.monitor] < self.best[self.monitor]:
+            self.best, self.epoch = metrics, trainer.current_epoch
+
+    def state_dict(self):  # resuming keeps the best epoch found before the interruption
+        return {"best": self.best, "epoch": self.epoch}
+
+    def load_state_dict(self, state):
+        self.best, self.epoch = state["best"], state["epoch"]
+
+
 def train(cfg: DictConfig) -> dict[str, float]:
-    """Train one run; returns the final validation metrics (a sweep minimises one of them)."""
+    """Train one run; returns the validation metrics of its best epoch (by ``optimized_metric``,
+    which a sweep minimises)."""
     run_dir = Path(HydraConfig.get().runtime.output_dir)
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
     L.seed_everything(cfg.seed, workers=True)
     datamodule: SortieDataModule = instantiate(cfg.data)
     ckpt_path = _resolve_ckpt_path(cfg, run_dir)
@@ -72,6 +97,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
 
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
     callbacks.append(PredictionFigureCallback(datamodule, seconds=cfg.plot_seconds))
+    best_metrics = BestValidationMetrics(cfg.optimized_metric)
+    callbacks.append(best_metrics)
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values()]
     trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers)
     for logger in loggers:
@@ -80,14 +107,16 @@ def train(cfg: DictConfig) -> dict[str, float]:
             experiment.add_text("config", f"```yaml\n{OmegaConf.to_yaml(cfg, resolve=True)}\n```")
     trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
 
-    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
+    metrics = best_metrics.best or {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
     for logger in loggers:
         logger.log_hyperparams(_flat_hparams(cfg), metrics={f"hparams/{k}": v for k, v in metrics.items()})
         logger.finalize("success")  # fit() closed the writer; log_hyperparams reopened it: flush and close
     best = getattr(trainer.checkpoint_callback, "best_model_path", "")
     if trainer.is_global_zero:
+        epochs = f"best epoch {best_metrics.epoch} of {trainer.current_epoch}" if best_metrics.best else \
+            f"after {trainer.current_epoch} epoch(s)"
         print(metrics_table(metrics, channels.outputs, title=f"{cfg.model._target_.rsplit('.', 1)[-1]}: "
-                            f"validation after {trainer.current_epoch} epoch(s)"))
+                            f"validation, {epochs} (by {cfg.optimized_metric})"))
         print(f"run folder: {run_dir}\nbest checkpoint: {best or '(none)'}")
     return metrics
 

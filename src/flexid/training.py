@@ -61,6 +61,17 @@ class IdentificationModule(L.LightningModule):
         self.monitor = monitor
         self.save_hyperparameters({"run_info": run_info or {}})
         self._sums: dict[str, dict[str, torch.Tensor]] = {}
+        # Target columns of the plain outputs and (sin, cos) columns of the wrapping ones, and
+        # the permutation that puts [plain..., wrapping...] errors back in output order.
+        self._plain_columns, self._pair_columns, k = [], [], 0
+        for wraps in self.wrapping:
+            if wraps:
+                self._pair_columns.append((k, k + 1))
+            else:
+                self._plain_columns.append(k)
+            k += 2 if wraps else 1
+        plain_rank, pair_rank = iter(range(len(self.wrapping))), iter(range(len(self._plain_columns), len(self.wrapping)))
+        self._error_order = [next(pair_rank) if wraps else next(plain_rank) for wraps in self.wrapping]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Normalised window -> normalised targets (what the loss sees)."""
@@ -82,14 +93,32 @@ class IdentificationModule(L.LightningModule):
         self.log(f"{stage}/loss", loss, on_step=stage == "train", on_epoch=True, prog_bar=True,
                  batch_size=x.shape[0], sync_dist=stage != "train")
         with torch.no_grad():
-            error = self._physical(x, prediction.detach()) - self._physical(x, y)
-            wraps = torch.tensor(self.wrapping, device=error.device)
-            error = torch.where(wraps, wrapped_error_deg(error), error)
+            error = self._channel_errors(x, prediction.detach(), y)
             sums = self._sums.setdefault(stage, {"sq": torch.zeros(error.shape[1], dtype=torch.float64, device=error.device),
                                                  "n": torch.zeros((), dtype=torch.float64, device=error.device)})
             sums["sq"] += (error.double() ** 2).sum(dim=0)
             sums["n"] += error.shape[0]
         return loss
+
+    def _channel_errors(self, x: torch.Tensor, prediction: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """Prediction minus target per output channel, physical units, heading wrapped to ±180°.
+
+        A plain channel's error is its normalised error times the target std: the target mean
+        and, in increment mode, the current state cancel in the difference. Only the wrapping
+        channels go through the full decode (atan2 of their sin/cos pair). This runs on every
+        training step, so it avoids decoding all columns twice.
+        """
+        plain, pairs = self._plain_columns, self._pair_columns
+        error = (prediction[:, plain] - y[:, plain]) * self.normalizer.target_std[plain]
+        if pairs:
+            columns = [k for pair in pairs for k in pair]
+            keep = torch.tensor(columns, device=x.device)
+            prediction_abs = self.normalizer.absolute_targets(x, prediction, columns=keep)
+            target_abs = self.normalizer.absolute_targets(x, y, columns=keep)
+            angle = lambda t: torch.rad2deg(torch.atan2(t[:, 0::2], t[:, 1::2]))  # noqa: E731
+            wrapped = wrapped_error_deg(angle(prediction_abs) - angle(target_abs))
+            error = torch.cat([error, wrapped], dim=1)[:, self._error_order]
+        return error
 
     def _log_channel_metrics(self, stage: str) -> None:
         sums = self._sums.pop(stage, None)

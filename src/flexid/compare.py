@@ -1,0 +1,158 @@
+"""Held-out metrics of several runs side by side, read from each run's ``evaluation/metrics.csv``.
+
+A table has one row per output channel (file order) plus a final mean row, and one column per
+run's network, then the baselines (persistence, linear ARX) once per distinct input window,
+then any other predictor once per run.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+import pandas as pd
+
+from flexid.errors import ConfigError
+
+METRICS = ("rmse", "nrmse", "r2", "fit_pct", "max_abs_error")
+METRIC_TITLES = {"rmse": "RMSE (physical units)", "nrmse": "NRMSE", "r2": "R²", "fit_pct": "fit %",
+                 "max_abs_error": "max |error| (physical units)"}
+# A mean over channels in different units is meaningless, so the mean row of an RMSE or max-error
+# table shows NRMSE; the dimensionless metrics show their own mean.
+DIMENSIONLESS = ("nrmse", "r2", "fit_pct")
+KNOWN_MODES = ("one_step", "free_run_1s", "free_run_5s", "free_run_segment")
+BASELINES = {"persistence": "persistence", "linear_arx": "linear ARX"}
+KEY = ["predictor", "mode", "sortie", "channel"]
+REQUIRED = ["run", "model", "window", *KEY, "held_out", *METRICS]
+TEXT_COLUMNS = {name: str for name in ("run", "model", *KEY)}  # a run named "001" stays "001"
+
+
+class ComparisonWarning(UserWarning):
+    """The runs compared are not quite like for like: different sorties scored, a mode missing."""
+
+
+def load_metrics(run: str | Path) -> pd.DataFrame:
+    """One run's metrics: ``run`` is a run folder, a folder holding ``metrics.csv``, or the file."""
+    path = Path(run)
+    hint = f"run `flexid-evaluate run={run}` first"
+    if path.is_dir():
+        candidates = [path / "evaluation" / "metrics.csv", path / "metrics.csv"]
+        path = next((c for c in candidates if c.is_file()), None)
+        if path is None:
+            raise ConfigError(f"{run}: no evaluation/metrics.csv or metrics.csv in this folder ({hint})")
+    elif not path.is_file():
+        raise ConfigError(f"{run}: no such run folder or metrics.csv file ({hint})")
+    frame = pd.read_csv(path, dtype=TEXT_COLUMNS)
+    missing = [c for c in REQUIRED if c not in frame.columns]
+    if missing:
+        raise ConfigError(f"{path}: missing column(s) {', '.join(missing)}; expected the metrics.csv "
+                          f"that flexid-evaluate writes ({hint})")
+    if frame.empty:
+        raise ConfigError(f"{path}: no rows ({hint})")
+    duplicated = frame[frame.duplicated(KEY)]
+    if not duplicated.empty:
+        raise ConfigError(f"{path}: {len(duplicated)} repeated (predictor, mode, sortie, channel) row(s), "
+                          f"first {tuple(duplicated[KEY].iloc[0])}")
+    frame["held_out"] = frame["held_out"].astype(str).str.strip().str.lower().eq("true")
+    return frame
+
+
+def ordered_modes(frames: list[pd.DataFrame]) -> list[str]:
+    """The modes present in any run: the known ones first in their usual order, then the rest."""
+    present = list(dict.fromkeys(mode for frame in frames for mode in frame["mode"]))
+    return [m for m in KNOWN_MODES if m in present] + [m for m in present if m not in KNOWN_MODES]
+
+
+def _column(frame, predictor, mode, sortie, channels, metric, mean_metric) -> tuple[list[float], bool]:
+    """One predictor's values at ``channels`` then the mean row, and whether any of them leaked."""
+    rows = frame[(frame["predictor"] == predictor) & (frame["mode"] == mode) & (frame["sortie"] == sortie)]
+    by_channel = rows.set_index("channel")
+    mean = by_channel[mean_metric].get("mean", math.nan)
+    return by_channel[metric].reindex(channels).tolist() + [mean], not rows["held_out"].all()
+
+
+def comparison_table(frames: list[pd.DataFrame], metric: str = "rmse", mode: str = "one_step",
+                     sortie: str = "all") -> pd.DataFrame:
+    """Rows: channels, then ``mean <metric>``; columns: runs' networks, baselines, other predictors.
+    Warns (``ComparisonWarning``) when runs were scored on different sorties or lack the mode."""
+    if metric not in METRICS:
+        raise ConfigError(f"unknown metric {metric!r}; expected one of {', '.join(METRICS)}")
+    selected = [f[(f["mode"] == mode) & (f["sortie"] == sortie)] for f in frames]
+    if all(s.empty for s in selected):
+        raise ConfigError(f"no run has rows for mode={mode}, sortie={sortie}; "
+                          f"modes present: {', '.join(ordered_modes(frames))}")
+    labels = [f["run"].iloc[0] for f in frames]
+    if len(set(labels)) < len(labels):
+        raise ConfigError(f"runs must have distinct labels (folder names); got {', '.join(labels)}")
+    for label, rows in zip(labels, selected):
+        if rows.empty:
+            warnings.warn(f"run {label} has no rows for mode={mode}, sortie={sortie}; its columns are empty",
+                          ComparisonWarning)
+    if sortie == "all":
+        scored = {label: sorted(set(f.loc[f["mode"] == mode, "sortie"]) - {"all"})
+                  for label, f in zip(labels, frames)}
+        if len({tuple(s) for s in scored.values()}) > 1:
+            listed = "; ".join(f"{label}: {', '.join(s) or '?'}" for label, s in scored.items())
+            warnings.warn(f"{mode}: the runs were scored on different sorties, so the pooled samples differ "
+                          f"({listed}); a baseline column shared by runs shows the first run's numbers",
+                          ComparisonWarning)
+
+    channels = list(dict.fromkeys(c for rows in selected for c in rows["channel"] if c != "mean"))
+    mean_metric = metric if metric in DIMENSIONLESS else "nrmse"
+    columns: dict[str, list[float]] = {}
+
+    def add(label, frame, predictor):
+        values, leaked = _column(frame, predictor, mode, sortie, channels, metric, mean_metric)
+        columns[label + (" [LEAKED]" if leaked else "")] = values
+
+    for label, frame in zip(labels, frames):
+        add(f"{label} ({frame['model'].iloc[0]})", frame, "network")
+    windows = list(dict.fromkeys(int(f["window"].iloc[0]) for f in frames))
+    for predictor, name in BASELINES.items():
+        for window in windows:
+            # The first run with this window that scored the baseline stands for all of them.
+            frame = next((f for f in frames if int(f["window"].iloc[0]) == window
+                          and (f["predictor"] == predictor).any()), None)
+            if frame is not None:
+                add(name if len(windows) == 1 else f"{name} (window {window})", frame, predictor)
+    for label, frame in zip(labels, frames):
+        for predictor in dict.fromkeys(frame["predictor"]):
+            if predictor != "network" and predictor not in BASELINES:
+                add(f"{label} {predictor}", frame, predictor)
+
+    index = pd.Index(channels + [f"mean {METRIC_TITLES[mean_metric]}"], name="channel")
+    return pd.DataFrame(columns, index=index)
+
+
+def render_markdown(table: pd.DataFrame, title: str, notes: Sequence[str] = ()) -> str:
+    """``title`` as given, then the table as a markdown pipe table, numbers to 4 significant figures."""
+    lines = [title, "", "| " + " | ".join([table.index.name or "", *table.columns]) + " |",
+             "|:---" + "|---:" * len(table.columns) + "|"]
+    for row, values in table.iterrows():
+        cells = ["" if pd.isna(v) else f"{v:.4g}" for v in values]
+        lines.append("| " + " | ".join([str(row), *cells]) + " |")
+    if notes:
+        lines += ["", *(f"> **Warning:** {note}" for note in notes)]
+    return "\n".join(lines) + "\n"
+
+
+def comparison_report(frames: list[pd.DataFrame], metric: str = "rmse", modes: list[str] | None = None,
+                      sortie: str = "all") -> tuple[str, pd.DataFrame]:
+    """The markdown report (one table per mode, one_step first) and the same tables as one frame
+    with ``mode`` and ``metric`` columns, for a script to read."""
+    where = "pooled over held-out sorties" if sortie == "all" else f"sortie {sortie}"
+    sections, tables = [], []
+    for mode in modes or ordered_modes(frames):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            table = comparison_table(frames, metric=metric, mode=mode, sortie=sortie)
+        notes = [str(w.message) for w in caught if issubclass(w.category, ComparisonWarning)]
+        for w in caught:  # anything not ours goes on to whoever listens
+            if not issubclass(w.category, ComparisonWarning):
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        sections.append(render_markdown(table, f"## {mode} — {METRIC_TITLES[metric]}, {where}", notes))
+        tables.append(table.reset_index().assign(mode=mode, metric=metric))
+    long = pd.concat(tables, ignore_index=True)
+    long = long[["mode", "metric", *[c for c in long.columns if c not in ("mode", "metric")]]]
+    return "\n".join(sections), long
