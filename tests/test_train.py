@@ -20,19 +20,17 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
 import torch
-import yaml
 from hydra import compose, initialize_config_module
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 import flexid.train
-from flexid import Sortie, write_sortie
 from flexid.channels import load_channel_set
 from flexid.config import CONFIG_MODULE
 from flexid.train import load_checkpoint, train
+from tests.helpers.campaign import random_walk_frame, write_campaign
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.sortie.SortieWarning", "ignore::UserWarning:lightning.*")
 
@@ -54,24 +52,11 @@ QUICK = ["data.batch_size=32", "trainer.enable_progress_bar=false", "plot_second
 MODELS = sorted(p.stem for p in (CONF / "model").glob("*.yaml"))
 
 
-def make_frame(channel_names, n, seed, drop=()):
-    """Random-walk channels with their own offsets; heading wanders across ±180°."""
-    rng = np.random.default_rng(seed)
-    values = np.cumsum(rng.normal(size=(n, len(channel_names))), axis=0) + rng.normal(0, 50, len(channel_names))
-    frame = pd.DataFrame(values, columns=list(channel_names), index=np.arange(n) / FS_HZ)
-    frame["psi_deg"] = np.mod(170.0 + np.cumsum(rng.normal(0.5, 2.0, n)) + 180.0, 360.0) - 180.0
-    return frame.drop(frame.index[list(drop)])
-
-
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("campaign")
     names = load_channel_set("eolo").channel_names
-    for sortie_id, spec in LAYOUT.items():
-        write_sortie(folder / f"{sortie_id}.mcap", Sortie(sortie_id, {"fs_hz": FS_HZ}, make_frame(names, **spec)))
-    manifest = {"split": SPLIT, "sorties": [{"id": i, "file": f"{i}.mcap"} for i in LAYOUT]}
-    (folder / "manifest.yaml").write_text(yaml.safe_dump(manifest))
-    return folder
+    frames = {sortie_id: random_walk_frame(names, **spec) for sortie_id, spec in LAYOUT.items()}
+    return write_campaign(tmp_path_factory.mktemp("campaign"), frames, SPLIT)
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -59,6 +59,27 @@ MANIFEST = "manifest.yaml"
 CACHE_FOLDER = ".flexid-cache"
 
 
+def read_manifest(data_dir: Path) -> dict:
+    """A campaign folder's ``manifest.yaml`` (its split and sortie files); empty if it has none."""
+    path = Path(data_dir) / MANIFEST
+    return (yaml.safe_load(path.read_text()) or {}) if path.is_file() else {}
+
+
+def sortie_path(data_dir: Path, sortie_id: str, manifest: dict, role: str) -> Path:
+    """The file of a sortie: the manifest's entry, else ``<data_dir>/<sortie_id>.mcap``. A missing
+    one is an error naming the folder, the closest known id and what the sortie was wanted for."""
+    data_dir = Path(data_dir)
+    files = {str(entry["id"]): data_dir / str(entry["file"]) for entry in manifest.get("sorties") or []}
+    path = files.get(sortie_id, data_dir / f"{sortie_id}.mcap")
+    if not path.is_file():
+        known = sorted(set(files) | {p.stem for p in data_dir.glob("*.mcap")})
+        close = difflib.get_close_matches(sortie_id, known, n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise ConfigError(f"sortie '{sortie_id}' ({role}) not found in {data_dir}: no file {path.name}{hint} "
+                          f"(known sorties: {known})")
+    return path
+
+
 # --------------------------------------------------------------------------------------------
 # Per-sortie arrays and per-split row tables
 # --------------------------------------------------------------------------------------------
@@ -365,10 +386,7 @@ class SortieDataModule(L.LightningDataModule):
             raise ConfigError(f"data directory '{self.data_dir}' does not exist; make a simulated campaign with "
                               f"`flexid-simulate out_dir={self.data_dir}` or point data.data_dir at your sorties")
         manifest_path = self.data_dir / MANIFEST
-        manifest: dict = {}
-        if manifest_path.is_file():
-            manifest = yaml.safe_load(manifest_path.read_text()) or {}
-        files = {str(entry["id"]): self.data_dir / str(entry["file"]) for entry in manifest.get("sorties") or []}
+        manifest = read_manifest(self.data_dir)
         ids: dict[str, list[str]] = {}
         for split, key in zip(SPLITS, ("train_sorties", "val_sorties", "test_sorties")):
             requested = self.requested[split]
@@ -395,19 +413,8 @@ class SortieDataModule(L.LightningDataModule):
                     raise ConfigError(f"sortie '{sortie_id}' is in both the {seen[sortie_id]} and the {split} split; "
                                       f"splits are by sortie and must not share one")
                 seen[sortie_id] = split
-        known = sorted(set(files) | {p.stem for p in self.data_dir.glob("*.mcap")})
-        resolved: dict[str, list[tuple[str, Path]]] = {}
-        for split in SPLITS:
-            resolved[split] = []
-            for sortie_id in ids[split]:
-                path = files.get(sortie_id, self.data_dir / f"{sortie_id}.mcap")
-                if not path.is_file():
-                    close = difflib.get_close_matches(sortie_id, known, n=1)
-                    hint = f"; did you mean '{close[0]}'?" if close else ""
-                    raise ConfigError(f"sortie '{sortie_id}' ({split} split) not found in {self.data_dir}: no file "
-                                      f"{path.name}{hint} (known sorties: {known})")
-                resolved[split].append((sortie_id, path))
-        return resolved
+        return {split: [(i, sortie_path(self.data_dir, i, manifest, f"{split} split")) for i in ids[split]]
+                for split in SPLITS}
 
     def _read(self, sortie_id: str, path: Path) -> _SortieArrays:
         try:

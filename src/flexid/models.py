@@ -66,12 +66,28 @@ class LinearActivationLSTM(nn.Module):
             c = x.new_zeros(batch, self.hidden_size)
             outputs = []
             for t in range(steps):
-                i, f, g, o = (projected[t] + hidden_map(h)).chunk(4, dim=1)
-                c = torch.sigmoid(f) * c + torch.sigmoid(i) * g
-                h = torch.sigmoid(o) * c
+                h, c = self._cell(projected[t] + hidden_map(h), c)
                 outputs.append(h)
             sequence = torch.stack(outputs, dim=1)
         return sequence
+
+    @staticmethod
+    def _cell(gates: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        i, f, g, o = gates.chunk(4, dim=1)
+        c = torch.sigmoid(f) * c + torch.sigmoid(i) * g
+        return torch.sigmoid(o) * c, c
+
+    def step(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """One time step for every layer: ``x`` ``(batch, input_size)``, ``state`` = ``(h, c)``,
+        each ``(num_layers, batch, hidden_size)`` as ``nn.LSTM`` has it; returns the new state."""
+        h, c = state
+        hs, cs, layer_input = [], [], x
+        for k, (input_map, hidden_map) in enumerate(zip(self.input_maps, self.hidden_maps)):
+            h_k, c_k = self._cell(input_map(layer_input) + hidden_map(h[k]), c[k])
+            hs.append(h_k)
+            cs.append(c_k)
+            layer_input = h_k
+        return torch.stack(hs), torch.stack(cs)
 
 
 class LSTMNet(nn.Module):
@@ -102,3 +118,21 @@ class LSTMNet(nn.Module):
         if isinstance(sequence, tuple):  # nn.LSTM returns (output, (h, c))
             sequence = sequence[0]
         return self.head(sequence[:, -1])
+
+    @property
+    def num_layers(self) -> int:
+        return len(self.lstm.input_maps) if isinstance(self.lstm, LinearActivationLSTM) else self.lstm.num_layers
+
+    @property
+    def hidden_size(self) -> int:
+        return self.lstm.hidden_size
+
+    def step(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Advance the stacked LSTM by one row: ``x`` ``(batch, input_size)``, ``state`` ``(h, c)``
+        each ``(num_layers, batch, hidden_size)``; returns the new state. ``head(h[-1])`` after
+        ``window`` steps from a zero state is :meth:`forward` of that window (free-run uses it).
+        """
+        if isinstance(self.lstm, LinearActivationLSTM):
+            return self.lstm.step(x, state)
+        _, state = self.lstm(x[:, None], state)
+        return state

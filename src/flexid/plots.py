@@ -67,3 +67,22 @@ class PredictionFigureCallback(L.Callback):
         for writer in writers:
             writer.add_figure("val/prediction", fig, global_step=trainer.global_step)
         plt.close(fig)
+
+
+PREDICTOR_STYLE = {"network": ("tab:red", "-"), "persistence": ("tab:gray", "--"), "linear_arx": ("tab:green", "-.")}
+
+
+def horizon_figure(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str):
+    """Free-run error against horizon: ``curves[predictor] = (horizon_s, mean NRMSE)``."""
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for name, (horizon_s, nrmse) in curves.items():
+        color, style = PREDICTOR_STYLE.get(name, (None, "-"))
+        ax.plot(horizon_s, nrmse, color=color, ls=style, lw=1.4, label=name.replace("_", " "))
+    ax.set_xlabel("free-run horizon [s]")
+    ax.set_ylabel("mean NRMSE over outputs")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,37 @@
+# flexid-evaluate: score a trained run on held-out sorties (SPEC §5), one-step and free-run,
+# beside persistence and a linear ARX on exactly the same samples.
+#   flexid-evaluate run=outputs/demo/ffnn
+#   flexid-evaluate run=outputs/demo/lstm data.test_sorties=[eolo-sim-09]
+#   flexid-evaluate run=path/to/checkpoints/last.ckpt free_run.horizons_s=[0.5,2,10]
+# Outputs go to <run>/evaluation/ (metrics.csv, metrics.json, horizon.csv, report.md, figures/)
+# and into the run's TensorBoard.
+defaults:
+  - _self_
+  # null: the run's own channel set; naming one (channels=rigid) checks it against the checkpoint
+  - channels: null
+  - override hydra/job_logging: stdout
+
+run: ???              # a flexid-train run folder, or a checkpoint file
+checkpoint: best      # in a run folder: best (by the run's optimized_metric) or last
+data:
+  data_dir: null      # null: the run's data folder
+  test_sorties: null  # null: the run's test split (its config, else the campaign manifest's)
+free_run:
+  horizons_s: [1.0, 5.0]   # fixed-horizon trajectories of these lengths...
+  start_every_s: 5.0       # ...started this often in every segment
+  whole_segment: true      # and one trajectory over each whole continuous segment
+baselines:
+  arx_max_windows: 60000   # training windows (evenly spaced) the linear ARX is fitted on
+  arx_ridge: 1.0e-8        # relative ridge: neighbouring 100 Hz rows are nearly collinear
+batch_size: 4096           # windows per one-step batch
+threads: null              # torch intra-op threads; null: torch's default
+out_dir: null              # null: <run>/evaluation
+figures: true
+tensorboard: true
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null      # the run folder already holds the config; write nothing else
+  job:
+    chdir: false

@@ -1,0 +1,369 @@
+"""``flexid-evaluate``'s work: rebuild a trained run, predict its held-out sorties one-step and in
+free-run beside persistence and a linear ARX, and score every channel (SPEC §5).
+
+The run is rebuilt from its checkpoint alone (model, normalizer, channel set, window, target
+mode); the linear ARX is fitted on the run's own training sorties. Each held-out sortie is
+predicted one continuous segment at a time: no window or trajectory crosses a logging gap.
+
+Modes (``mode`` in the metrics):
+
+- ``one_step``: every window of every segment; measured inputs predict the next states.
+- ``free_run_<h>s`` for each horizon ``h`` of ``free_run.horizons_s``: trajectories of ``h``
+  seconds started every ``free_run.start_every_s`` seconds, fed back on their own predictions.
+- ``free_run_segment``: one trajectory per continuous segment, from its first window to its end.
+"""
+from __future__ import annotations
+
+import logging
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from flexid.channels import ChannelSet, load_channel_set
+from flexid.datamodule import read_manifest, sortie_path
+from flexid.errors import ConfigError, MissingChannelsError
+from flexid.evaluation.free_run import Feedback, free_run, one_step
+from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, skill
+from flexid.evaluation.predictors import LinearARX, Persistence
+from flexid.sortie_file import read_sortie
+from flexid.train import load_checkpoint
+from flexid.training import IdentificationModule
+from flexid.windows import window_starts
+
+log = logging.getLogger(__name__)
+
+PREDICTORS = ("network", "persistence", "linear_arx")
+METRIC_COLUMNS = ["run", "model", "window", "predictor", "mode", "sortie", "held_out", "channel", "n", "rmse",
+                  "nrmse", "r2", "fit_pct", "max_abs_error", "noise_sigma", "rmse_over_sigma",
+                  "skill_vs_persistence", "skill_vs_arx"]
+
+
+class LeakWarning(UserWarning):
+    """A sortie evaluated as held-out was seen in training: the score is no generalization score."""
+
+
+@dataclass
+class HeldOutSortie:
+    id: str
+    path: Path
+    time_s: np.ndarray  # (rows,)
+    rows: torch.Tensor  # (rows, n_features) normalised network inputs
+    measured: np.ndarray  # (rows, n_outputs) float64, physical units, heading in degrees
+    segments: list[tuple[int, int]]
+    noise_sigma: np.ndarray  # (n_outputs,), NaN where the sortie does not say
+    seen_in: str | None  # "train" or "validation" when the run saw this sortie
+
+
+@dataclass
+class Evaluation:
+    """Everything the report needs."""
+
+    run_dir: Path
+    checkpoint: Path
+    run: str
+    model: str
+    window: int
+    outputs: tuple[str, ...]
+    wrapping: tuple[bool, ...]
+    fs_hz: float
+    channels_config: dict
+    sorties: list[HeldOutSortie]
+    metrics: pd.DataFrame  # long table, METRIC_COLUMNS
+    horizon: pd.DataFrame  # error against free-run horizon
+    traces: dict[tuple[str, str], dict[str, Any]] = field(default_factory=dict)  # (mode, sortie) -> arrays to plot
+    notes: list[str] = field(default_factory=list)
+
+
+# ---- the run ---------------------------------------------------------------------------------------
+
+def resolve_checkpoint(run: str | Path, which: str = "best") -> tuple[Path, Path]:
+    """``(checkpoint file, run folder)`` for a run folder (its best or last checkpoint) or a file."""
+    path = Path(run)
+    if path.is_file():
+        run_dir = path.parent.parent if path.parent.name == "checkpoints" else path.parent
+        return path, run_dir
+    if not path.is_dir():
+        raise ConfigError(f"run={run}: no such run folder or checkpoint file")
+    folder = path / "checkpoints"
+    if which not in ("best", "last"):
+        raise ConfigError(f"checkpoint={which}: expected 'best' or 'last'")
+    candidates = sorted(folder.glob("best-*.ckpt"), key=lambda p: p.stat().st_mtime) if which == "best" else []
+    if not candidates and (folder / "last.ckpt").is_file():
+        candidates = [folder / "last.ckpt"]
+    if not candidates:
+        raise ConfigError(f"run={run}: no checkpoint in {folder} (expected best-*.ckpt or last.ckpt); "
+                          f"is this a flexid-train run folder?")
+    return candidates[-1], path
+
+
+def _check_channels(module: IdentificationModule, info: dict, requested: Any) -> ChannelSet:
+    """The run's channel set, checked against the checkpoint's normalizer and against a channel
+    set the user named for the evaluation."""
+    channels = ChannelSet.from_config(info["config"]["channels"])
+    trained = tuple(module.normalizer.feature_names or info["feature_names"])
+    if trained != channels.feature_names:
+        raise ConfigError(f"the checkpoint's inputs {list(trained)} do not match its channel set "
+                          f"'{channels.name}' ({list(channels.feature_names)}); the checkpoint is inconsistent")
+    if requested is not None:
+        other = load_channel_set(requested) if isinstance(requested, str) else ChannelSet.from_config(requested)
+        if other.feature_names != trained or tuple(other.outputs) != tuple(info["outputs"]):
+            raise ConfigError(
+                f"the checkpoint was trained on channel set '{channels.name}' ({len(trained)} inputs, outputs "
+                f"{list(info['outputs'])}), but the evaluation names channel set '{other.name}' "
+                f"({len(other.feature_names)} inputs, outputs {list(other.outputs)}); a network only takes the "
+                f"inputs it was trained on: drop channels=... or evaluate a run trained on '{other.name}'")
+    return channels
+
+
+def _test_sortie_ids(requested, run_data: dict, data_dir: Path) -> list[str]:
+    ids = requested if requested is not None else run_data.get("test_sorties")
+    if ids is None:
+        split = read_manifest(data_dir).get("split") or {}
+        if "test" not in split:
+            raise ConfigError(f"no held-out sorties: the run names none (data.test_sorties) and {data_dir} has no "
+                              f"manifest with a test split; pass data.test_sorties=[...]")
+        ids = split["test"]
+    ids = [ids] if isinstance(ids, str) else [str(i) for i in ids]
+    if not ids:
+        raise ConfigError("data.test_sorties is empty; name at least one held-out sortie")
+    return ids
+
+
+def _load_sortie(sortie_id: str, data_dir: Path, manifest: dict, channels: ChannelSet, module: IdentificationModule,
+                 info: dict) -> HeldOutSortie:
+    path = sortie_path(data_dir, sortie_id, manifest, "held-out sortie")
+    try:
+        sortie = read_sortie(path, channel_set=channels)
+    except MissingChannelsError as error:
+        raise ConfigError(f"held-out sortie '{sortie_id}' cannot be evaluated: the model (channel set "
+                          f"'{channels.name}') needs channels it lacks: {error}") from error
+    if abs(sortie.fs_hz - info["fs_hz"]) > 1e-9 * info["fs_hz"]:
+        raise ConfigError(f"held-out sortie '{sortie_id}' ({path}) is sampled at {sortie.fs_hz:g} Hz; the model was "
+                          f"trained at {info['fs_hz']:g} Hz (resample it with flexid-data import)")
+    with torch.no_grad():
+        rows = module.normalizer.normalize_inputs(torch.from_numpy(channels.features(sortie.frame)))
+    sigma = sortie.metadata.get("noise_sigma") or {}
+    splits = info.get("splits") or {}
+    seen_in = next((s for s in ("train", "validation") if sortie_id in (splits.get(s) or [])), None)
+    return HeldOutSortie(sortie_id, path, np.asarray(sortie.time_s), rows.float().contiguous(),
+                         sortie.frame[list(channels.outputs)].to_numpy(dtype=np.float64),
+                         [tuple(s) for s in sortie.segments],
+                         np.array([float(sigma.get(name, np.nan)) for name in channels.outputs]), seen_in)
+
+
+def fit_linear_arx(run_data: dict, data_dir: Path, module: IdentificationModule, max_windows: int,
+                   ridge: float, batch_size: int) -> LinearARX:
+    """Least squares on (an even subsample of at most ``max_windows`` of) the run's training
+    windows, with the run's window, horizon, target mode and normalizer."""
+    data = dict(run_data, data_dir=str(data_dir), memory_map=False, shuffle=False)
+    try:
+        datamodule = instantiate(OmegaConf.create(data))
+        datamodule.use_normalizer(module.normalizer)
+        datamodule.setup("fit")
+    except ConfigError as error:
+        raise ConfigError(f"the linear ARX baseline is fitted on the run's training sorties, which could not be "
+                          f"read: {error}") from error
+    n = datamodule.num_windows("train")
+    ids = np.unique(np.linspace(0, n - 1, min(n, max_windows)).round().astype(np.int64))
+    return LinearARX.fit(datamodule.gather("train", chunk) for chunk in np.array_split(ids, -(-len(ids) // batch_size)))
+
+
+# ---- prediction plans ---------------------------------------------------------------------------------
+
+def _plans(sortie: HeldOutSortie, window: int, horizon: int, fs_hz: float, cfg: DictConfig) -> dict[str, tuple]:
+    """mode -> (starts, steps) for one sortie; steps None means one-step."""
+    plans = {"one_step": (window_starts(sortie.segments, window, horizon), None)}
+    if horizon != 1:
+        return plans
+    every = max(1, round(float(cfg.free_run.start_every_s) * fs_hz))
+    for seconds in cfg.free_run.horizons_s:
+        steps = max(1, round(float(seconds) * fs_hz))
+        plans[f"free_run_{float(seconds):g}s"] = (window_starts(sortie.segments, window, steps, every), steps)
+    if cfg.free_run.whole_segment:
+        long_enough = [(a, b) for a, b in sortie.segments if b - a > window]
+        plans["free_run_segment"] = (np.array([a for a, _ in long_enough], dtype=np.int64),
+                                     np.array([b - a - window for a, b in long_enough], dtype=np.int64))
+    return plans
+
+
+# ---- scoring ----------------------------------------------------------------------------------------------
+
+def _score(measured: np.ndarray, predicted: dict[str, np.ndarray], outputs, wrapping, sigma: np.ndarray,
+           keys: dict) -> list[dict]:
+    """Metric rows of every predictor on the same samples, with skills against the baselines."""
+    tables = {name: channel_metrics(measured, p, outputs, wrapping) for name, p in predicted.items()}
+    spread = (deviations(measured, wrapping) ** 2).mean(axis=0) if len(measured) else np.full(len(outputs), np.nan)
+    rows = []
+    for name, table in tables.items():
+        table = table.copy()
+        table["noise_sigma"] = sigma
+        with np.errstate(divide="ignore", invalid="ignore"):
+            table["rmse_over_sigma"] = table["rmse"] / sigma
+            normalised_mse = (table["mse"] / spread).to_numpy()
+        mean = channel_mean(table)
+        mean.update(noise_sigma=np.nan, rmse_over_sigma=np.nan)
+        for reference, column in (("persistence", "skill_vs_persistence"), ("linear_arx", "skill_vs_arx")):
+            if reference in tables and reference != name:
+                table[column] = skill(table["mse"], tables[reference]["mse"])
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    reference_nmse = (tables[reference]["mse"] / spread).to_numpy()
+                # The mean row's skill: on the channels' mean normalised MSE, so one channel with a
+                # near-exact reference cannot dominate it.
+                mean[column] = float(skill(_mean_finite_or_nan(normalised_mse), _mean_finite_or_nan(reference_nmse)))
+            else:
+                table[column] = np.nan
+                mean[column] = np.nan
+        for channel, values in table.drop(columns="mse").iterrows():
+            rows.append({**keys, "predictor": name, "channel": channel, **values.to_dict()})
+        rows.append({**keys, "predictor": name, "channel": "mean", **mean})
+    return rows
+
+
+def _mean_finite_or_nan(values: np.ndarray) -> float:
+    """The mean over channels; infinite if any channel diverged, NaN if none is defined."""
+    values = values[~np.isnan(values)]
+    return float(values.mean()) if len(values) else np.nan
+
+
+def _pooled_sigma(sorties: list[HeldOutSortie], counts: list[int]) -> np.ndarray:
+    weights = np.asarray(counts, dtype=np.float64)
+    sigmas = np.stack([s.noise_sigma for s in sorties])
+    if weights.sum() == 0:
+        return np.full(sigmas.shape[1], np.nan)
+    return np.sqrt((weights[:, None] * sigmas ** 2).sum(axis=0) / weights.sum())
+
+
+def _horizon_rows(trajectories: dict[str, np.ndarray], measured: np.ndarray, scale: np.ndarray, outputs, wrapping,
+                  keys: dict, fs_hz: float) -> list[dict]:
+    """RMSE at each free-run step over the trajectories, per channel and as mean NRMSE."""
+    rows = []
+    wraps = np.asarray(wrapping, dtype=bool)
+    for name, predicted in trajectories.items():
+        error = predicted - measured
+        error[..., wraps] = np.remainder(error[..., wraps] + 180.0, 360.0) - 180.0
+        with np.errstate(invalid="ignore"):
+            rmse = np.sqrt(np.nanmean(error ** 2, axis=0))  # (steps, channels)
+            nrmse = np.nanmean(rmse / scale, axis=1)
+        for k in range(rmse.shape[0]):
+            base = {**keys, "predictor": name, "step": k + 1, "horizon_s": (k + 1) / fs_hz}
+            rows.extend({**base, "channel": c, "rmse": float(v)} for c, v in zip(outputs, rmse[k]))
+            rows.append({**base, "channel": "mean", "nrmse": float(nrmse[k])})
+    return rows
+
+
+# ---- the whole evaluation ------------------------------------------------------------------------------------
+
+def evaluate(cfg: DictConfig) -> Evaluation:
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
+    checkpoint, run_dir = resolve_checkpoint(cfg.run, cfg.checkpoint)
+    module = load_checkpoint(checkpoint)
+    info = module.hparams["run_info"]
+    channels = _check_channels(module, info, cfg.get("channels"))
+    run_data = dict(info["config"]["data"])
+    data_dir = Path(cfg.data.data_dir or run_data["data_dir"])
+    window, horizon, fs_hz = int(info["sizes"]["window"]), int(run_data.get("horizon", 1)), float(info["fs_hz"])
+    outputs = tuple(info["outputs"])
+    wrapping = tuple(channels.spec(n).wraps for n in outputs)
+    model_name = info["config"]["model"]["_target_"].rsplit(".", 1)[-1]
+    run_name = run_dir.resolve().name
+    notes = []
+    if horizon != 1:
+        notes.append(f"the run predicts {horizon} rows ahead (data.horizon={horizon}): free-run feeds back the next "
+                     f"row, so only one-step is evaluated")
+
+    manifest = read_manifest(data_dir)
+    ids = _test_sortie_ids(cfg.data.test_sorties, run_data, data_dir)
+    sorties = [_load_sortie(i, data_dir, manifest, channels, module, info) for i in ids]
+    for sortie in sorties:
+        if sortie.seen_in:
+            message = (f"sortie '{sortie.id}' was in this run's {sortie.seen_in} split: its scores below are NOT a "
+                       f"generalization score")
+            warnings.warn(message, LeakWarning, stacklevel=2)
+            log.warning("!!! %s", message)
+            notes.append(message)
+
+    target_index = [channels.feature_names.index(n) if n in channels.feature_names else -1
+                    for n in channels.target_names]
+    feedback = Feedback(module.normalizer, target_index, wrapping)
+    predictors = {"network": module.model.eval()}
+    if -1 in target_index:
+        notes.append("persistence is left out: some outputs are not among the inputs, so they have no current value")
+    else:
+        predictors["persistence"] = Persistence(module.normalizer, target_index)
+    predictors["linear_arx"] = fit_linear_arx(run_data, data_dir, module, int(cfg.baselines.arx_max_windows),
+                                              float(cfg.baselines.arx_ridge), int(cfg.batch_size)).eval()
+
+    # All held-out sorties predicted together: one concatenated table of rows, trajectories of
+    # every sortie in one batch (a loop over time steps, not over sorties or segments).
+    offsets = np.cumsum([0] + [len(s.time_s) for s in sorties])
+    rows = torch.cat([s.rows for s in sorties])
+    plans = [_plans(s, window, horizon, fs_hz, cfg) for s in sorties]
+    metric_rows, horizon_rows, traces = [], [], {}
+    for mode in plans[0]:
+        starts = np.concatenate([plan[mode][0] + offset for plan, offset in zip(plans, offsets)])
+        owner = np.concatenate([np.full(len(plan[mode][0]), k) for k, plan in enumerate(plans)])
+        if mode == "one_step":
+            predicted_all = {name: one_step(p, rows, starts, window, feedback, int(cfg.batch_size))
+                             for name, p in predictors.items()}
+        else:
+            steps = np.concatenate([np.broadcast_to(plan[mode][1], plan[mode][0].shape) for plan in plans])
+            predicted_all = {name: free_run(p, rows, starts, steps, window, feedback) for name, p in predictors.items()}
+        pooled = {"measured": [], "predicted": {name: [] for name in predictors}}
+        for k, sortie in enumerate(sorties):
+            mine = owner == k
+            local = starts[mine] - offsets[k]
+            if mode == "one_step":
+                target_rows = local + window - 1 + horizon
+                measured, time_s = sortie.measured[target_rows], sortie.time_s[target_rows]
+                predicted = {name: values[mine] for name, values in predicted_all.items()}
+            else:
+                trajectories = {name: values[mine] for name, values in predicted_all.items()}
+                n_steps = next(iter(trajectories.values())).shape[1]
+                index = np.minimum(local[:, None] + window + np.arange(n_steps)[None, :], len(sortie.time_s) - 1)
+                valid = np.arange(n_steps)[None, :] < steps[mine][:, None]
+                measured_3d = sortie.measured[index]
+                measured, time_s = measured_3d[valid], sortie.time_s[index][valid]
+                predicted = {name: t[valid] for name, t in trajectories.items()}
+                if mode != "free_run_segment" and len(local):
+                    scale = np.sqrt((deviations(sortie.measured, wrapping) ** 2).mean(axis=0))
+                    horizon_rows += _horizon_rows(trajectories, np.where(valid[..., None], measured_3d, np.nan), scale,
+                                                  outputs, wrapping, {"mode": mode, "sortie": sortie.id}, fs_hz)
+            keys = {"mode": mode, "sortie": sortie.id, "held_out": sortie.seen_in is None}
+            metric_rows += _score(measured, predicted, outputs, wrapping, sortie.noise_sigma, keys)
+            pooled["measured"].append(measured)
+            for name, values in predicted.items():
+                pooled["predicted"][name].append(values)
+            if mode in ("one_step", "free_run_segment"):
+                traces[mode, sortie.id] = _trace(sortie, time_s, measured, predicted)
+        keys = {"mode": mode, "sortie": "all", "held_out": all(s.seen_in is None for s in sorties)}
+        counts = [len(m) for m in pooled["measured"]]
+        metric_rows += _score(np.concatenate(pooled["measured"]),
+                              {name: np.concatenate(v) for name, v in pooled["predicted"].items()},
+                              outputs, wrapping, _pooled_sigma(sorties, counts), keys)
+
+    metrics = pd.DataFrame(metric_rows)
+    metrics.insert(0, "run", run_name)
+    metrics.insert(1, "model", model_name)
+    metrics.insert(2, "window", window)
+    metrics = metrics[METRIC_COLUMNS]
+    horizon_frame = pd.DataFrame(horizon_rows)
+    return Evaluation(run_dir, checkpoint, run_name, model_name, window, outputs, wrapping, fs_hz,
+                      info["config"]["channels"], sorties, metrics, horizon_frame, traces, notes)
+
+
+def _trace(sortie: HeldOutSortie, time_s, measured, predicted) -> dict[str, Any]:
+    """The samples of the sortie's longest segment, for the predicted-vs-measured figure."""
+    lengths = [b - a for a, b in sortie.segments]
+    a, b = sortie.segments[int(np.argmax(lengths))]
+    time_a, time_b = sortie.time_s[a], sortie.time_s[b - 1]
+    keep = (time_s >= time_a) & (time_s <= time_b)
+    return {"time_s": time_s[keep], "measured": measured[keep],
+            "predicted": {name: values[keep] for name, values in predicted.items()}}
