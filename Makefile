@@ -19,17 +19,23 @@ $(STAMP): pyproject.toml setup.py constraints.txt
 
 DEMO := outputs/demo
 
-# The main job: the simulated campaign (generated on first use), its inspection table, then a
-# brief training of each model family on the training sorties with validation metrics. The LSTM
-# (~700 training samples/s on two cores) sees every 20th training window each epoch: all of the
-# training flights, thinned, rather than the first few hundred batches; it validates on all of
-# the validation sortie.
+# The main job: the simulated campaign (generated on first use), its inspection table, a brief
+# training of each model family on the training sorties, then their evaluation on the held-out
+# sorties against persistence and a linear ARX, and the side-by-side table of both runs. The
+# LSTM (~700 training samples/s on two cores) sees every 20th training window each epoch: all of
+# the training flights, thinned, rather than the first few hundred batches; it validates on all
+# of the validation sortie.
 demo: $(STAMP)
 	@test -f $(CAMPAIGN)/manifest.yaml || $(BIN)/flexid-simulate out_dir=$(CAMPAIGN)
 	$(BIN)/flexid-data inspect --brief $(CAMPAIGN)
 	rm -rf $(DEMO)
 	$(BIN)/flexid-train model=ffnn trainer.max_epochs=5 hydra.run.dir=$(DEMO)/ffnn
 	$(BIN)/flexid-train model=lstm trainer.max_epochs=3 data.stride=20 hydra.run.dir=$(DEMO)/lstm
+	$(BIN)/flexid-evaluate run=$(DEMO)/ffnn
+	$(BIN)/flexid-evaluate run=$(DEMO)/lstm
+	$(BIN)/flexid-compare $(DEMO)/ffnn $(DEMO)/lstm --out $(DEMO)/comparison
+	@echo "Held-out reports: $(DEMO)/ffnn/evaluation/report.md, $(DEMO)/lstm/evaluation/report.md;" \
+		"side by side: $(DEMO)/comparison.md"
 	@echo "TensorBoard: $(BIN)/tensorboard --logdir $(DEMO)   (then open http://localhost:6006)"
 
 test: $(STAMP)
@@ -41,6 +47,7 @@ test-all: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/read_sortie.py
 	$(BIN)/python benchmarks/simulate.py
+	$(BIN)/python benchmarks/evaluate.py
 
 clean-venv:
 	rm -rf $(VENV)

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +24,7 @@ from flexid.evaluation.metrics import channel_metrics, skill
 from flexid.evaluation.predictors import LinearARX, Persistence
 from flexid.models import LSTMNet
 from flexid.normalization import Normalizer
-from tests.helpers.campaign import random_walk_frame, write_campaign
+from tests.helpers.campaign import random_walk_frame, train_tiny_run, write_campaign, write_tiny_campaign
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.sortie.SortieWarning", "ignore::UserWarning:lightning.*")
 
@@ -155,29 +154,13 @@ def test_a_fed_back_heading_stays_on_the_unit_circle():
 
 # ---- the whole evaluation on a tiny trained run ---------------------------------------------------------------
 
-LAYOUT = {"tr1": dict(n=600, seed=1), "tr2": dict(n=500, seed=2, drop=range(300, 304)), "va1": dict(n=300, seed=3),
-          "te1": dict(n=400, seed=4, drop=range(150, 153)), "te2": dict(n=300, seed=5)}
-SPLIT = {"train": ["tr1", "tr2"], "validation": ["va1"], "test": ["te1", "te2"]}
-
-
 @pytest.fixture(scope="module")
 def trained_runs(tmp_path_factory):
-    """A campaign, an FFNN and an LSTM trained for a few steps on it (subprocesses, as users run)."""
+    """A campaign, an FFNN and an LSTM (window 8) trained for a few steps on it."""
     root = tmp_path_factory.mktemp("evaluation")
-    channels = load_channel_set("eolo")
-    frames = {i: random_walk_frame(channels.channel_names, **spec) for i, spec in LAYOUT.items()}
-    sigma = {name: 0.5 for name in channels.outputs}
-    campaign = write_campaign(root / "campaign", frames, SPLIT, metadata={"noise_sigma": sigma})
-    runs = {}
-    for model, window in (("ffnn", 1), ("lstm", 8)):
-        run_dir = root / model
-        result = subprocess.run(
-            [str(BIN / "flexid-train"), f"model={model}", f"data.window={window}", "debug=fast",
-             f"data.data_dir={campaign}", "data.batch_size=32", "trainer.enable_progress_bar=false",
-             "plot_seconds=1.0", f"hydra.run.dir={run_dir}"],
-            capture_output=True, text=True, timeout=300, env={"OMP_NUM_THREADS": "1", "PATH": str(BIN)})
-        assert result.returncode == 0, result.stderr[-3000:]
-        runs[model] = run_dir
+    campaign = write_tiny_campaign(root / "campaign")
+    runs = {model: train_tiny_run(campaign, root / model, f"model={model}", f"data.window={window}")
+            for model, window in (("ffnn", 1), ("lstm", 8))}
     return campaign, runs
 
 

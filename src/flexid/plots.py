@@ -4,13 +4,12 @@ from __future__ import annotations
 from typing import Sequence
 
 import lightning as L
-import matplotlib
+import numpy as np
+# Figures are built on matplotlib's object API, not pyplot: they go to files and TensorBoard
+# whatever backend the process has (a notebook's inline one included), never to a window.
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")  # figures go to files and TensorBoard, never to a screen
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from flexid.channels import ChannelSet  # noqa: E402
+from flexid.channels import ChannelSet
 
 
 def prediction_figure(time_s: np.ndarray, measured: np.ndarray, predicted: np.ndarray,
@@ -20,7 +19,8 @@ def prediction_figure(time_s: np.ndarray, measured: np.ndarray, predicted: np.nd
     n = len(outputs)
     cols = 3 if n > 4 else 1
     rows = int(np.ceil(n / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 1.9 * rows), sharex=True, squeeze=False)
+    fig = Figure(figsize=(5 * cols, 1.9 * rows))
+    axes = fig.subplots(rows, cols, sharex=True, squeeze=False)
     for k, ax in enumerate(axes.flat):
         if k >= n:
             ax.axis("off")
@@ -66,18 +66,19 @@ class PredictionFigureCallback(L.Callback):
                                 f"{segment.sortie_id} (validation), epoch {trainer.current_epoch}")
         for writer in writers:
             writer.add_figure("val/prediction", fig, global_step=trainer.global_step)
-        plt.close(fig)
 
 
 PREDICTOR_STYLE = {"network": ("tab:red", "-"), "persistence": ("tab:gray", "--"), "linear_arx": ("tab:green", "-.")}
+PREDICTOR_LABELS = {"network": "network", "persistence": "persistence", "linear_arx": "linear ARX"}
 
 
 def horizon_figure(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str):
     """Free-run error against horizon: ``curves[predictor] = (horizon_s, mean NRMSE)``."""
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    fig = Figure(figsize=(6, 3.6))
+    ax = fig.subplots()
     for name, (horizon_s, nrmse) in curves.items():
         color, style = PREDICTOR_STYLE.get(name, (None, "-"))
-        ax.plot(horizon_s, nrmse, color=color, ls=style, lw=1.4, label=name.replace("_", " "))
+        ax.plot(horizon_s, nrmse, color=color, ls=style, lw=1.4, label=PREDICTOR_LABELS.get(name, name))
     ax.set_xlabel("free-run horizon [s]")
     ax.set_ylabel("mean NRMSE over outputs")
     ax.set_yscale("log")

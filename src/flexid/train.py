@@ -90,6 +90,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
         "sizes": datamodule.sizes(),
         "target_mode": datamodule.target_mode,
         "fs_hz": datamodule.fs_hz,
+        # Absolute: a run's config may name its data relative to wherever training started.
+        "data_dir": str(Path(cfg.data.data_dir).resolve()),
         "splits": {s: datamodule.sortie_ids(s) for s in ("train", "validation")},
     }
     wrapping = [channels.spec(n).wraps for n in channels.outputs]

@@ -31,3 +31,33 @@ def write_campaign(folder: Path, frames: dict[str, pd.DataFrame], split: dict[st
     manifest = {"split": split, "sorties": [{"id": i, "file": f"{i}.mcap"} for i in frames]}
     (folder / "manifest.yaml").write_text(yaml.safe_dump(manifest))
     return folder
+
+
+# A campaign of five short sorties: two training ones (one with a logging gap), one validation,
+# two held-out ones (one with a gap), every output's noise σ recorded as 0.5.
+TINY_LAYOUT = {"tr1": dict(n=600, seed=1), "tr2": dict(n=500, seed=2, drop=range(300, 304)),
+               "va1": dict(n=300, seed=3), "te1": dict(n=400, seed=4, drop=range(150, 153)),
+               "te2": dict(n=300, seed=5)}
+TINY_SPLIT = {"train": ["tr1", "tr2"], "validation": ["va1"], "test": ["te1", "te2"]}
+
+
+def write_tiny_campaign(folder: Path) -> Path:
+    from flexid.channels import load_channel_set
+
+    channels = load_channel_set("eolo")
+    frames = {i: random_walk_frame(channels.channel_names, **spec) for i, spec in TINY_LAYOUT.items()}
+    return write_campaign(folder, frames, TINY_SPLIT, metadata={"noise_sigma": {n: 0.5 for n in channels.outputs}})
+
+
+def train_tiny_run(campaign: Path, run_dir: Path, *overrides: str) -> Path:
+    """A few steps of ``flexid-train debug=fast`` on ``campaign`` in a subprocess, as users run it."""
+    import subprocess
+    import sys
+
+    bin_dir = Path(sys.executable).parent
+    result = subprocess.run(
+        [str(bin_dir / "flexid-train"), "debug=fast", f"data.data_dir={campaign}", "data.batch_size=32",
+         "trainer.enable_progress_bar=false", "plot_seconds=1.0", f"hydra.run.dir={run_dir}", *overrides],
+        capture_output=True, text=True, timeout=300, env={"OMP_NUM_THREADS": "1", "PATH": str(bin_dir)})
+    assert result.returncode == 0, result.stderr[-3000:]
+    return run_dir

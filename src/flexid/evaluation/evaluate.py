@@ -32,6 +32,7 @@ from flexid.errors import ConfigError, MissingChannelsError
 from flexid.evaluation.free_run import Feedback, free_run, one_step
 from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, skill
 from flexid.evaluation.predictors import LinearARX, Persistence
+from flexid.sortie import SortieWarning
 from flexid.sortie_file import read_sortie
 from flexid.train import load_checkpoint
 from flexid.training import IdentificationModule
@@ -122,6 +123,15 @@ def _check_channels(module: IdentificationModule, info: dict, requested: Any) ->
     return channels
 
 
+def _run_data_dir(info: dict) -> Path:
+    """Where the run's data were: the absolute folder recorded at training time if it still
+    exists, else the config's (possibly relative) ``data.data_dir``."""
+    recorded = info.get("data_dir")
+    if recorded and Path(recorded).is_dir():
+        return Path(recorded)
+    return Path(info["config"]["data"]["data_dir"])
+
+
 def _test_sortie_ids(requested, run_data: dict, data_dir: Path) -> list[str]:
     ids = requested if requested is not None else run_data.get("test_sorties")
     if ids is None:
@@ -159,20 +169,24 @@ def _load_sortie(sortie_id: str, data_dir: Path, manifest: dict, channels: Chann
 
 
 def fit_linear_arx(run_data: dict, data_dir: Path, module: IdentificationModule, max_windows: int,
-                   ridge: float, batch_size: int) -> LinearARX:
+                   ridge: float, batch_size: int) -> tuple[LinearARX, int]:
     """Least squares on (an even subsample of at most ``max_windows`` of) the run's training
-    windows, with the run's window, horizon, target mode and normalizer."""
+    windows, with the run's window, horizon, target mode and normalizer; returns it and the
+    number of windows it was fitted on."""
     data = dict(run_data, data_dir=str(data_dir), memory_map=False, shuffle=False)
     try:
         datamodule = instantiate(OmegaConf.create(data))
         datamodule.use_normalizer(module.normalizer)
-        datamodule.setup("fit")
+        with warnings.catch_warnings():  # the training sorties' gaps were reported at training time
+            warnings.simplefilter("ignore", SortieWarning)
+            datamodule.setup("fit")
     except ConfigError as error:
         raise ConfigError(f"the linear ARX baseline is fitted on the run's training sorties, which could not be "
                           f"read: {error}") from error
     n = datamodule.num_windows("train")
     ids = np.unique(np.linspace(0, n - 1, min(n, max_windows)).round().astype(np.int64))
-    return LinearARX.fit(datamodule.gather("train", chunk) for chunk in np.array_split(ids, -(-len(ids) // batch_size)))
+    batches = (datamodule.gather("train", chunk) for chunk in np.array_split(ids, -(-len(ids) // batch_size)))
+    return LinearARX.fit(batches, ridge=ridge), len(ids)
 
 
 # ---- prediction plans ---------------------------------------------------------------------------------
@@ -268,7 +282,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     info = module.hparams["run_info"]
     channels = _check_channels(module, info, cfg.get("channels"))
     run_data = dict(info["config"]["data"])
-    data_dir = Path(cfg.data.data_dir or run_data["data_dir"])
+    data_dir = Path(cfg.data.data_dir) if cfg.data.data_dir else _run_data_dir(info)
     window, horizon, fs_hz = int(info["sizes"]["window"]), int(run_data.get("horizon", 1)), float(info["fs_hz"])
     outputs = tuple(info["outputs"])
     wrapping = tuple(channels.spec(n).wraps for n in outputs)
@@ -298,8 +312,11 @@ def evaluate(cfg: DictConfig) -> Evaluation:
         notes.append("persistence is left out: some outputs are not among the inputs, so they have no current value")
     else:
         predictors["persistence"] = Persistence(module.normalizer, target_index)
-    predictors["linear_arx"] = fit_linear_arx(run_data, data_dir, module, int(cfg.baselines.arx_max_windows),
-                                              float(cfg.baselines.arx_ridge), int(cfg.batch_size)).eval()
+    arx, fitted_on = fit_linear_arx(run_data, data_dir, module, int(cfg.baselines.arx_max_windows),
+                                    float(cfg.baselines.arx_ridge), int(cfg.batch_size))
+    predictors["linear_arx"] = arx.eval()
+    notes.append(f"linear ARX: {window * len(channels.feature_names) + 1} coefficients per target, least squares on "
+                 f"{fitted_on:,} training windows (evenly spaced; baselines.arx_max_windows)")
 
     # All held-out sorties predicted together: one concatenated table of rows, trajectories of
     # every sortie in one batch (a loop over time steps, not over sorties or segments).

@@ -18,16 +18,15 @@ import json
 import math
 from pathlib import Path
 
-import matplotlib.pyplot as plt
+from matplotlib.figure import Figure
 import numpy as np
 import pandas as pd
 
 from flexid.atomic import write_atomic
 from flexid.channels import ChannelSet
 from flexid.evaluation.evaluate import Evaluation
+from flexid.plots import PREDICTOR_LABELS as LABELS
 from flexid.plots import horizon_figure, prediction_figure
-
-LABELS = {"network": "network", "persistence": "persistence", "linear_arx": "linear ARX"}
 
 
 def _number(value, digits: int = 4) -> str:
@@ -117,7 +116,7 @@ def _json_ready(frame: pd.DataFrame) -> list[dict]:
     return [{k: (v.item() if isinstance(v, np.generic) else v) for k, v in r.items()} for r in records]
 
 
-def figures(evaluation: Evaluation, channels: ChannelSet) -> dict[str, plt.Figure]:
+def figures(evaluation: Evaluation, channels: ChannelSet) -> dict[str, Figure]:
     """name -> figure: predicted vs measured (one-step and whole-segment free-run) over each
     sortie's longest segment, and free-run error against horizon."""
     e, out = evaluation, {}
@@ -166,8 +165,6 @@ def write_outputs(evaluation: Evaluation, out_dir: Path, channels: ChannelSet, d
         write_atomic(paths[name], lambda f, b=buffer: f.write(b.getvalue()))
     if tensorboard:
         write_tensorboard(e, drawn, markdown)
-    for fig in drawn.values():
-        plt.close(fig)
     return paths
 
 
@@ -182,7 +179,7 @@ def write_tensorboard(evaluation: Evaluation, drawn: dict, markdown: str) -> Non
     writer = SummaryWriter(log_dir=str(e.run_dir / "tensorboard"))
     try:
         for name, fig in drawn.items():
-            writer.add_figure(f"evaluation/{name}", fig, close=False)
+            writer.add_figure(f"evaluation/{name}", fig, close=False)  # close=True would call pyplot
         writer.add_text("evaluation/report", markdown)
         pooled = e.metrics[e.metrics.sortie == "all"]
         scalars = {}
