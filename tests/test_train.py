@@ -148,7 +148,7 @@ def test_every_config_composes(choice):
     for key in cfg:  # nothing left mandatory ('???') in the task config
         if key != "hydra":
             OmegaConf.to_container(OmegaConf.create({key: cfg[key]}), resolve=False, throw_on_missing=True)
-    assert cfg.model._target_ in ("flexid.models.FFNN", "flexid.models.LSTMNet")
+    assert cfg.model._target_ in ("flexid.models.FFNN", "flexid.models.LSTMNet", "flexid.models.NARX")
     assert cfg.data.window >= 1 and cfg.optimized_metric.startswith("val/")
     if choice.startswith("hparams_search="):
         sweeper = cfg.hydra.sweeper

@@ -16,4 +16,6 @@ batch_size: 256
 shuffle: true
 memory_map: false            # true: cache per-sortie arrays as .npy and memory-map them (big campaigns)
 cache_dir: null              # null: <data_dir>/.flexid-cache
+prefilter: null              # moving_average: causal per-segment smoothing before windowing (NARX study)
+prefilter_window: 5          # rows the moving average spans
 seed: ${seed}                 # the run's seed: a seed sweep also reshuffles

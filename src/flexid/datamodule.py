@@ -51,6 +51,7 @@ from flexid.channels import ChannelSet, load_channel_set
 from flexid.atomic import write_atomic
 from flexid.errors import ConfigError, MissingChannelsError
 from flexid.normalization import TARGET_MODES, Normalizer
+from flexid.prefilter import PREFILTERS, moving_average
 from flexid.sortie_file import read_sortie
 from flexid.windows import window_starts
 
@@ -271,6 +272,8 @@ class SortieDataModule(L.LightningDataModule):
         memory_map: cache per-sortie arrays as ``.npy`` and memory-map them.
         cache_dir: where that cache goes; default ``<data_dir>/.flexid-cache``.
         seed: seeds the epoch permutations.
+        prefilter: ``None`` or ``"moving_average"`` (:mod:`flexid.prefilter`: causal, per segment),
+            applied to inputs and targets alike; ``prefilter_window`` rows.
     """
 
     def __init__(self, data_dir: str | os.PathLike = "data/eolo_sim", channels: Any = "eolo",
@@ -278,7 +281,7 @@ class SortieDataModule(L.LightningDataModule):
                  test_sorties: Sequence[str] | None = None, window: int = 1, delays: int | None = None,
                  horizon: int = 1, stride: int = 1, target_mode: str = "absolute", batch_size: int = 256,
                  shuffle: bool = True, memory_map: bool = False, cache_dir: str | os.PathLike | None = None,
-                 seed: int = 0):
+                 seed: int = 0, prefilter: str | None = None, prefilter_window: int = 5):
         super().__init__()
         self.data_dir = Path(data_dir)
         self.channels = self._channel_set(channels)
@@ -295,6 +298,11 @@ class SortieDataModule(L.LightningDataModule):
             window = delays + 1
         if target_mode not in TARGET_MODES:
             raise ConfigError(f"data.target_mode must be one of {list(TARGET_MODES)}, got '{target_mode}'")
+        if prefilter not in (None, *PREFILTERS):
+            raise ConfigError(f"data.prefilter must be null or one of {list(PREFILTERS)}, got '{prefilter}'")
+        if not isinstance(prefilter_window, (int, np.integer)) or prefilter_window < 1:
+            raise ConfigError(f"data.prefilter_window must be a whole number >= 1, got {prefilter_window!r}")
+        self.prefilter, self.prefilter_window = prefilter, int(prefilter_window)
         self.window, self.horizon, self.stride = int(window), int(horizon), int(stride)
         self.target_mode, self.batch_size, self.shuffle = target_mode, int(batch_size), bool(shuffle)
         self.memory_map, self.seed = bool(memory_map), int(seed)
@@ -337,10 +345,13 @@ class SortieDataModule(L.LightningDataModule):
     def output_size(self) -> int:
         return len(self.target_names)
 
-    def sizes(self) -> dict[str, int]:
+    def sizes(self) -> dict[str, Any]:
         """What a network is built from: ``input_size`` (features per row), ``output_size``
-        (targets) and ``window`` (rows per sample; an FFNN's input is ``window * input_size``)."""
-        return {"input_size": self.input_size, "output_size": self.output_size, "window": self.window}
+        (targets), ``window`` (rows per sample; an FFNN's input is ``window * input_size``) and
+        ``state_features`` (the feature column of each output's current value, the y of a NARX
+        model; -1 for an output that is not an input). A model takes the ones it needs."""
+        return {"input_size": self.input_size, "output_size": self.output_size, "window": self.window,
+                "state_features": sorted({i for i in self.target_feature_index if i >= 0})}
 
     # ---- known after setup ---------------------------------------------------------------------
 
@@ -422,15 +433,19 @@ class SortieDataModule(L.LightningDataModule):
         except MissingChannelsError as error:
             raise ConfigError(f"sortie '{sortie_id}' cannot feed channel set '{self.channels.name}': "
                               f"{error}") from error
-        return _SortieArrays(sortie_id, path, sortie.fs_hz, sortie.time_s, self.channels.features(sortie.frame),
-                             self.channels.targets(sortie.frame), [tuple(s) for s in sortie.segments])
+        features, targets = self.channels.features(sortie.frame), self.channels.targets(sortie.frame)
+        if self.prefilter == "moving_average":
+            features = moving_average(features, sortie.segments, self.prefilter_window)
+            targets = moving_average(targets, sortie.segments, self.prefilter_window)
+        return _SortieArrays(sortie_id, path, sortie.fs_hz, sortie.time_s, features, targets,
+                             [tuple(s) for s in sortie.segments])
 
     # ---- the memory-map cache ----------------------------------------------------------------
 
     def _cache_folder(self) -> Path:
         # The arrays depend on the channel set's columns; a different set gets its own folder.
         key = json.dumps([self.channels.inputs, self.channels.outputs,
-                          [s.name for s in self.channels.specs if s.wraps]])
+                          [s.name for s in self.channels.specs if s.wraps], self.prefilter, self.prefilter_window])
         return self.cache_dir / f"{self.channels.name}-{hashlib.sha1(key.encode()).hexdigest()[:10]}"
 
     def _cached(self, sortie_id: str, path: Path) -> _SortieArrays:

@@ -1,6 +1,7 @@
 """Build a run from its composed config and train it; rebuild a trained model from a checkpoint."""
 from __future__ import annotations
 
+import inspect
 import logging
 from pathlib import Path
 from typing import Any
@@ -24,7 +25,9 @@ def build_module(cfg: DictConfig | dict, sizes: dict[str, int], normalizer: Norm
                  outputs, wrapping, run_info: dict | None = None) -> IdentificationModule:
     """The network from ``cfg.model`` (a partial) and the data's sizes, wrapped in the module."""
     cfg = OmegaConf.create(cfg) if isinstance(cfg, dict) else cfg
-    model = instantiate(cfg.model)(**sizes)
+    factory = instantiate(cfg.model)
+    accepted = inspect.signature(factory).parameters
+    model = factory(**{k: v for k, v in sizes.items() if k in accepted})  # each model takes the sizes it needs
     optim = cfg.get("optim") or {}
     return IdentificationModule(
         model=model, normalizer=normalizer, outputs=outputs, wrapping=wrapping,

@@ -32,6 +32,7 @@ from flexid.errors import ConfigError, MissingChannelsError
 from flexid.evaluation.free_run import Feedback, free_run, one_step
 from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, skill
 from flexid.evaluation.predictors import LinearARX, Persistence
+from flexid.prefilter import moving_average
 from flexid.sortie import SortieWarning
 from flexid.sortie_file import read_sortie
 from flexid.train import load_checkpoint
@@ -157,8 +158,12 @@ def _load_sortie(sortie_id: str, data_dir: Path, manifest: dict, channels: Chann
     if abs(sortie.fs_hz - info["fs_hz"]) > 1e-9 * info["fs_hz"]:
         raise ConfigError(f"held-out sortie '{sortie_id}' ({path}) is sampled at {sortie.fs_hz:g} Hz; the model was "
                           f"trained at {info['fs_hz']:g} Hz (resample it with flexid-data import)")
+    features = channels.features(sortie.frame)
+    run_data = info["config"]["data"]
+    if run_data.get("prefilter") == "moving_average":  # the inputs as the run was trained on them
+        features = moving_average(features, sortie.segments, int(run_data.get("prefilter_window", 5)))
     with torch.no_grad():
-        rows = module.normalizer.normalize_inputs(torch.from_numpy(channels.features(sortie.frame)))
+        rows = module.normalizer.normalize_inputs(torch.from_numpy(features))
     sigma = sortie.metadata.get("noise_sigma") or {}
     splits = info.get("splits") or {}
     seen_in = next((s for s in ("train", "validation") if sortie_id in (splits.get(s) or [])), None)
