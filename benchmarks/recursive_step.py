@@ -1,0 +1,75 @@
+"""Per-step cost of the online learners in flexid.recursive against the 10 ms sample period.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/recursive_step.py [--samples 3000] [--noise 0.05]
+
+Stream: a synthetic 3-state nonlinear dynamic system driven by a piecewise-constant input u;
+regressors x(t) = [y₁, y₂, y₃, u](t-1) (4 inputs), targets y(t) (3 outputs), both normalised
+to zero mean and unit variance, noise of ``--noise`` standard deviations added to the targets.
+Each learner sees the stream once through ``run_online``; the table gives the wall time of
+``update`` (predict + learn) per sample, the unit count and the one-step %RMSE over the last
+quarter. References: the study's MRAN 5.89 ms and EMRAN 4.16 ms per step (LabVIEW on a myRIO,
+budget 30 ms). Timings swing with machine load; compare rows of one run. Takes a few seconds.
+"""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from flexid.recursive import (EMRAN, MRAN, ConstantTraceRLS, RecursiveMLP, RecursiveRBF,
+                              online_metrics, run_online)
+
+SAMPLE_PERIOD_MS = 10.0
+STUDY_MS = {"MRAN": 5.89, "EMRAN": 4.16}
+
+
+def synthetic_stream(n_samples: int, noise: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Regressors (n, 4) and targets (n, 3), normalised, of a coupled nonlinear system."""
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.uniform(-1.0, 1.0, n_samples // 20 + 1), 20)[:n_samples]
+    y = np.zeros((n_samples + 1, 3))
+    for t in range(n_samples):
+        a, b, c = y[t]
+        y[t + 1] = [0.8 * a + 0.3 * np.tanh(b) + 0.4 * u[t],
+                    0.6 * b - 0.4 * a * c + 0.5 * np.sin(2.0 * u[t]),
+                    0.7 * c + 0.3 * np.tanh(a * b) + 0.2 * u[t] ** 2]
+    inputs, targets = np.column_stack([y[:-1], u]), y[1:]
+    inputs = (inputs - inputs.mean(axis=0)) / inputs.std(axis=0)
+    targets = (targets - targets.mean(axis=0)) / targets.std(axis=0)
+    return inputs, targets + noise * rng.normal(size=targets.shape)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, default=3000)
+    parser.add_argument("--noise", type=float, default=0.05)
+    args = parser.parse_args()
+    inputs, targets = synthetic_stream(args.samples, args.noise)
+    with_bias = np.column_stack([inputs, np.ones(len(inputs))])
+
+    learners = {
+        "RLS (linear ARX)": (ConstantTraceRLS(5, 3), with_bias),
+        "MLP 10 tanh": (RecursiveMLP(4, 10, 3), inputs),
+        "HMLP 10 tanh": (RecursiveMLP(4, 10, 3, hybrid=True), inputs),
+        # Fixed centres: every 25th of the first 1000 samples; width 2.5 was best of 1-4 here.
+        "RBF 40 fixed": (RecursiveRBF(inputs[:1000:25], width=2.5, n_outputs=3), inputs),
+        "MRAN": (MRAN(4, 3), inputs),
+        "EMRAN": (EMRAN(4, 3), inputs),
+    }
+    quarter = len(targets) // 4
+    print(f"{args.samples} samples, 4 inputs -> 3 outputs, target noise {args.noise} sd; "
+          f"sample period {SAMPLE_PERIOD_MS:.0f} ms")
+    print(f"{'learner':18s} {'mean ms':>8s} {'median':>8s} {'max':>8s} {'% period':>9s} "
+          f"{'units end':>9s} {'max':>5s} {'%RMSE last 1/4':>15s}  study")
+    for name, (learner, stream) in learners.items():
+        run = run_online(learner, stream, targets)
+        ms = run.step_seconds * 1e3
+        pct_rmse = online_metrics(targets[-quarter:], run.predictions[-quarter:])["pct_rmse_mean"]
+        study = f"{STUDY_MS[name]:.2f} ms" if name in STUDY_MS else ""
+        print(f"{name:18s} {ms.mean():8.3f} {np.median(ms):8.3f} {ms.max():8.3f} "
+              f"{100 * ms.mean() / SAMPLE_PERIOD_MS:8.1f}% {run.n_hidden[-1]:9d} "
+              f"{run.n_hidden.max():5d} {pct_rmse:15.1f}  {study}")
+
+
+if __name__ == "__main__":
+    main()
