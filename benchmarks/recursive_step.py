@@ -7,7 +7,10 @@ regressors x(t) = [y₁, y₂, y₃, u](t-1) (4 inputs), targets y(t) (3 outputs
 to zero mean and unit variance, noise of ``--noise`` standard deviations added to the targets.
 Each learner sees the stream once through ``run_online``; the table gives the wall time of
 ``update`` (predict + learn) per sample, the unit count and the one-step %RMSE over the last
-quarter. References: the study's MRAN 5.89 ms and EMRAN 4.16 ms per step (LabVIEW on a myRIO,
+quarter. The multi-network (UAV study) takes windows of 4 rows of the same regressors, splits
+the system into {y₁, y₂} (coupling y₃) and {y₃} (coupling y₁), and trains its offline networks
+by batch LM on another stream of the same system before it streams this one; its units are the
+online networks' hidden units. References: the study's MRAN 5.89 ms and EMRAN 4.16 ms per step (LabVIEW on a myRIO,
 budget 30 ms). Timings swing with machine load; compare rows of one run. Takes a few seconds.
 """
 from __future__ import annotations
@@ -16,6 +19,7 @@ import argparse
 
 import numpy as np
 
+from flexid.multinet import MultiNetwork
 from flexid.recursive import (EMRAN, MRAN, ConstantTraceRLS, RecursiveMLP, RecursiveRBF,
                               online_metrics, run_online)
 
@@ -39,6 +43,28 @@ def synthetic_stream(n_samples: int, noise: float, seed: int = 0) -> tuple[np.nd
     return inputs, targets + noise * rng.normal(size=targets.shape)
 
 
+def windows_of(inputs: np.ndarray, rows: int) -> np.ndarray:
+    """(n, features) -> (n - rows + 1, rows, features): each sample with its past rows."""
+    return np.lib.stride_tricks.sliding_window_view(inputs, rows, axis=0).transpose(0, 2, 1)
+
+
+def multinet(train_inputs: np.ndarray, train_targets: np.ndarray) -> MultiNetwork:
+    # Features and targets are normalised separately but the targets are the next states, so a
+    # state's current value in target units is the feature itself to within the tiny shift of
+    # the statistics: scale 1, offset 0.
+    windows = windows_of(train_inputs, 4)
+    return MultiNetwork(
+        feature_names=["y1", "y2", "y3", "u"], target_names=["y1", "y2", "y3"], train_windows=windows,
+        train_targets=train_targets[3:],
+        subsystems={"a": {"states": ["y1", "y2"], "controls": ["u"], "coupling": ["y3"]},
+                    "b": {"states": ["y3"], "controls": ["u"], "coupling": ["y1"]}},
+        offline={"hidden": 12, "lags": 4, "samples": 2000, "max_iterations": 100, "error_goal": 1e-7},
+        online={"hidden": 4, "lags": 3, "batch": 5, "spacing": 5, "iterations": 20, "retrain_threshold": 1e-3,
+                "anchor": 10.0, "predict": "increment"},
+        selection={"per": "channel", "mse_window": 100, "w1": 0.2, "w2": 0.8},
+        current_state=(np.arange(3), np.ones(3), np.zeros(3)))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=3000)
@@ -55,6 +81,7 @@ def main() -> None:
         "RBF 40 fixed": (RecursiveRBF(inputs[:1000:25], width=2.5, n_outputs=3), inputs),
         "MRAN": (MRAN(4, 3), inputs),
         "EMRAN": (EMRAN(4, 3), inputs),
+        "multi-network": (multinet(*synthetic_stream(args.samples, args.noise, seed=1)), windows_of(inputs, 4)),
     }
     quarter = len(targets) // 4
     print(f"{args.samples} samples, 4 inputs -> 3 outputs, target noise {args.noise} sd; "
@@ -62,13 +89,20 @@ def main() -> None:
     print(f"{'learner':18s} {'mean ms':>8s} {'median':>8s} {'max':>8s} {'% period':>9s} "
           f"{'units end':>9s} {'max':>5s} {'%RMSE last 1/4':>15s}  study")
     for name, (learner, stream) in learners.items():
-        run = run_online(learner, stream, targets)
+        run = run_online(learner, stream, targets[len(targets) - len(stream):])
         ms = run.step_seconds * 1e3
         pct_rmse = online_metrics(targets[-quarter:], run.predictions[-quarter:])["pct_rmse_mean"]
+        if name == "multi-network":
+            name = "multinet crit. 1"
+            streams = learner.streams()
+            parts = {k: online_metrics(targets[-quarter:], streams[k][-quarter:])["pct_rmse_mean"]
+                     for k in ("online", "offline", "criterion2")}
         study = f"{STUDY_MS[name]:.2f} ms" if name in STUDY_MS else ""
         print(f"{name:18s} {ms.mean():8.3f} {np.median(ms):8.3f} {ms.max():8.3f} "
               f"{100 * ms.mean() / SAMPLE_PERIOD_MS:8.1f}% {run.n_hidden[-1]:9d} "
               f"{run.n_hidden.max():5d} {pct_rmse:15.1f}  {study}")
+
+    print("multi-network %RMSE last 1/4: " + ", ".join(f"{k} {v:.1f}" for k, v in parts.items()))
 
 
 if __name__ == "__main__":

@@ -8,8 +8,8 @@ defaults:
   - channels: eolo
   - data: campaign
   - model: ffnn
-  - optim: adam
   - trainer: default
+  - optim: adam            # after trainer: optim=lm sets trainer options
   - callbacks: default
   - logger: tensorboard
   - experiment: null

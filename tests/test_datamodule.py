@@ -79,7 +79,9 @@ def raw(folder, sortie_id, channels):
 def test_sizes_come_from_the_channel_set_before_any_data(campaign, eolo):
     dm = SortieDataModule(data_dir=campaign, channels=eolo, delays=4)
     assert (dm.input_size, dm.output_size) == (48, 14)
-    assert dm.sizes() == {"input_size": 48, "output_size": 14, "window": 5}
+    # the NARX's y: the feature columns holding the outputs' current values (ψ as its sin, cos)
+    states = sorted(eolo.feature_names.index(n) for n in eolo.target_names)
+    assert dm.sizes() == {"input_size": 48, "output_size": 14, "window": 5, "state_features": states}
     assert dm.feature_names == eolo.feature_names and dm.target_names == eolo.target_names
     with pytest.raises(RuntimeError, match="setup"):
         dm.fs_hz
@@ -106,7 +108,9 @@ def test_hydra_builds_it_from_the_data_config(campaign):
     with initialize_config_module("flexid.conf", version_base="1.3"):
         cfg = compose("train", overrides=["channels=rigid", f"data.data_dir={campaign}", "data.window=50"])
     dm = instantiate(cfg.data)
-    assert isinstance(dm, SortieDataModule) and dm.sizes() == {"input_size": 19, "output_size": 14, "window": 50}
+    assert isinstance(dm, SortieDataModule)
+    assert {k: v for k, v in dm.sizes().items() if k != "state_features"} == {"input_size": 19, "output_size": 14,
+                                                                              "window": 50}
 
 
 def test_statistics_are_those_of_the_training_segments_alone(tmp_path, campaign, eolo):

@@ -137,7 +137,7 @@ def tensorboard_events(run_dir: Path):
 
 # ---- every config composes ----------------------------------------------------------------------
 
-GROUP_FILES = sorted(f"{p.parent.name}={p.stem}" for group in ("model", "experiment", "debug", "trainer", "hparams_search")
+GROUP_FILES = sorted(f"{p.parent.name}={p.stem}" for group in ("model", "optim", "experiment", "debug", "trainer", "hparams_search")
                      for p in (CONF / group).glob("*.yaml"))
 
 
@@ -246,6 +246,33 @@ def test_train_returns_the_best_epoch_and_the_best_checkpoint_holds_it(campaign,
     best_epoch = int(np.argmin(logged))
     (best,) = (run_dir / "checkpoints").glob("best-*.ckpt")
     assert best.name == f"best-epoch{best_epoch:03d}.ckpt"
+
+
+def test_levenberg_marquardt_trains_a_narx_and_its_checkpoint_resumes_mu(campaign, tmp_path):
+    """optim=lm: the LM iterations drive the training loss down (the random-walk sorties' offsets
+    differ, so validation need not follow); steps are counted, the best checkpoint is kept, and μ
+    travels in the checkpoint for a resumed run."""
+    run_dir = tmp_path / "lm"
+    metrics, module = train_in_process(run_dir, campaign, "model=narx", "optim=lm", "channels=rigid",
+                                       "data.batch_size=200", "trainer.max_epochs=4",
+                                       "callbacks.early_stopping.patience=10")
+    assert module.levenberg_marquardt is not None and not module.automatic_optimization
+    events = tensorboard_events(run_dir)
+    train_loss = [e.value for e in events.Scalars("train/loss_epoch")]
+    assert len(train_loss) == 4 and train_loss[-1] < 0.2 * train_loss[0]
+    assert np.isfinite(metrics["val/loss"]) and module.trainer.global_step == 4
+    assert list((run_dir / "checkpoints").glob("best-*.ckpt"))
+    checkpoint = torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=True)
+    assert checkpoint["lm_mu"] == pytest.approx(module.lm_mu)
+    reloaded = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")
+    x, _ = module.trainer.datamodule.gather("validation", np.arange(16))
+    with torch.no_grad():
+        assert torch.equal(reloaded(x), module(x))
+
+
+def test_levenberg_marquardt_refuses_a_problem_too_large_at_start_up(campaign, tmp_path):
+    with pytest.raises(flexid.train.ConfigError, match="data.batch_size=200000"):
+        train_in_process(tmp_path / "big", campaign, "optim=lm", "data.batch_size=200000")
 
 
 # ---- bad settings fail at start-up, plainly ------------------------------------------------------

@@ -33,7 +33,27 @@ def build_module(cfg: DictConfig | dict, sizes: dict[str, int], normalizer: Norm
         model=model, normalizer=normalizer, outputs=outputs, wrapping=wrapping,
         optimizer=instantiate(optim["optimizer"]) if "optimizer" in optim else torch.optim.Adam,
         scheduler=instantiate(optim["scheduler"]) if optim.get("scheduler") else None,
-        monitor=optim.get("monitor", "val/loss"), run_info=run_info)
+        monitor=optim.get("monitor", "val/loss"), run_info=run_info,
+        levenberg_marquardt=instantiate(optim["levenberg_marquardt"]) if optim.get("levenberg_marquardt") else None)
+
+
+def _check_levenberg_marquardt(module: IdentificationModule, cfg: DictConfig, output_size: int) -> None:
+    """optim=lm solves one (batch · targets) × parameters problem per iteration: refuse at
+    start-up a problem too large for it, naming the settings that size it."""
+    settings = module.levenberg_marquardt
+    if settings is None:
+        return
+    if cfg.trainer.get("gradient_clip_val"):
+        raise ConfigError("optim=lm takes whole Levenberg–Marquardt steps: trainer.gradient_clip_val must be null")
+    n_params = sum(p.numel() for p in module.model.parameters() if p.requires_grad)
+    residuals = int(cfg.data.batch_size) * output_size
+    if max(residuals * n_params, n_params ** 2) > settings.max_jacobian_entries:
+        raise ConfigError(
+            f"optim=lm: {cfg.model._target_.rsplit('.', 1)[-1]} has {n_params:,} parameters and data.batch_size="
+            f"{cfg.data.batch_size} gives {residuals:,} residuals; their product {residuals * n_params:.3g} exceeds "
+            f"optim.levenberg_marquardt.max_jacobian_entries={settings.max_jacobian_entries:.3g} (an iteration costs "
+            f"residuals x parameters^2 flops). Use fewer samples per batch, a smaller network (model=narx, "
+            f"channels=rigid, a narrower model.hidden_sizes), or optim=adam")
 
 
 def _resolve_ckpt_path(cfg: DictConfig, run_dir: Path) -> str | None:
@@ -99,6 +119,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     }
     wrapping = [channels.spec(n).wraps for n in channels.outputs]
     module = build_module(cfg, datamodule.sizes(), datamodule.normalizer, channels.outputs, wrapping, run_info)
+    _check_levenberg_marquardt(module, cfg, datamodule.output_size)
 
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
     callbacks.append(PredictionFigureCallback(datamodule, seconds=cfg.plot_seconds))

@@ -11,12 +11,14 @@ Heading errors are wrapped to ±180° before squaring.
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any, Callable, Sequence
 
 import lightning as L
 import torch
 from torch import nn
 
+from flexid.levenberg_marquardt import LMSettings, fit_levenberg_marquardt
 from flexid.normalization import Normalizer
 
 
@@ -42,7 +44,11 @@ class IdentificationModule(L.LightningModule):
     """Trains a network to predict the next-step states.
 
     ``optimizer`` and ``scheduler`` are partials (``hydra`` ``_partial_: true``): the first takes
-    the parameters, the second the optimizer. ``run_info`` is a plain dict (channel set, feature
+    the parameters, the second the optimizer. With ``levenberg_marquardt`` settings instead
+    (``optim=lm``), each training step is up to ``max_iterations`` Levenberg–Marquardt iterations
+    on its batch (manual optimization): the same loss, MSE on the normalised targets, solved
+    to second order; μ carries over from one step to the next and is saved in checkpoints.
+    ``run_info`` is a plain dict (channel set, feature
     and target names, window, sizes, config) saved in the checkpoint's hyper-parameters so a
     run can be rebuilt from the checkpoint alone.
     """
@@ -50,8 +56,11 @@ class IdentificationModule(L.LightningModule):
     def __init__(self, model: nn.Module, normalizer: Normalizer, outputs: Sequence[str],
                  wrapping: Sequence[bool], optimizer: Callable[..., torch.optim.Optimizer],
                  scheduler: Callable[..., Any] | None = None, monitor: str = "val/loss",
-                 run_info: dict | None = None):
+                 run_info: dict | None = None, levenberg_marquardt: LMSettings | None = None):
         super().__init__()
+        self.levenberg_marquardt = levenberg_marquardt
+        self.automatic_optimization = levenberg_marquardt is None
+        self.lm_mu = levenberg_marquardt.mu if levenberg_marquardt else None
         self.model = model
         self.normalizer = normalizer
         self.outputs = tuple(outputs)
@@ -146,7 +155,24 @@ class IdentificationModule(L.LightningModule):
                 for name, wraps in zip(self.outputs, self.wrapping)]
 
     def training_step(self, batch, batch_idx):
-        return self._common_step(batch, "train")
+        if self.levenberg_marquardt is None:
+            return self._common_step(batch, "train")
+        x, y = batch
+        result = fit_levenberg_marquardt(self.model, x, y, replace(self.levenberg_marquardt, mu=self.lm_mu))
+        self.lm_mu = result.mu_history[-1]
+        self.optimizers().step()  # a no-op optimizer: counts the step for Lightning (global_step, logging, checkpoints)
+        self.log_dict({"train/lm_mu": float(self.lm_mu), "train/lm_iterations": float(result.iterations)},
+                      on_step=True, on_epoch=False, batch_size=x.shape[0])
+        with torch.no_grad():  # the loss and channel metrics after this step's iterations
+            return self._common_step(batch, "train")
+
+    def on_save_checkpoint(self, checkpoint):
+        if self.levenberg_marquardt is not None:
+            checkpoint["lm_mu"] = float(self.lm_mu)
+
+    def on_load_checkpoint(self, checkpoint):
+        if self.levenberg_marquardt is not None and "lm_mu" in checkpoint:
+            self.lm_mu = float(checkpoint["lm_mu"])
 
     def validation_step(self, batch, batch_idx):
         self._common_step(batch, "val")
@@ -164,6 +190,10 @@ class IdentificationModule(L.LightningModule):
         self._log_channel_metrics("test")
 
     def configure_optimizers(self):
+        if self.levenberg_marquardt is not None:
+            # The LM solve updates the weights itself; this optimizer never sees a gradient (so its
+            # step changes nothing) and only lets Lightning count the steps.
+            return torch.optim.SGD(self.parameters(), lr=0.0)
         optimizer = self.optimizer_factory(params=self.parameters())
         if self.scheduler_factory is None:
             return optimizer

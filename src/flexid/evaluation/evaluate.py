@@ -214,8 +214,8 @@ def _plans(sortie: HeldOutSortie, window: int, horizon: int, fs_hz: float, cfg: 
 
 # ---- scoring ----------------------------------------------------------------------------------------------
 
-def _score(measured: np.ndarray, predicted: dict[str, np.ndarray], outputs, wrapping, sigma: np.ndarray,
-           keys: dict) -> list[dict]:
+def score_predictions(measured: np.ndarray, predicted: dict[str, np.ndarray], outputs, wrapping,
+                      sigma: np.ndarray, keys: dict) -> list[dict]:
     """Metric rows of every predictor on the same samples, with skills against the baselines."""
     tables = {name: channel_metrics(measured, p, outputs, wrapping) for name, p in predicted.items()}
     spread = (deviations(measured, wrapping) ** 2).mean(axis=0) if len(measured) else np.full(len(outputs), np.nan)
@@ -359,7 +359,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
                     horizon_rows += _horizon_rows(trajectories, np.where(valid[..., None], measured_3d, np.nan), scale,
                                                   outputs, wrapping, {"mode": mode, "sortie": sortie.id}, fs_hz)
             keys = {"mode": mode, "sortie": sortie.id, "held_out": sortie.seen_in is None}
-            metric_rows += _score(measured, predicted, outputs, wrapping, sortie.noise_sigma, keys)
+            metric_rows += score_predictions(measured, predicted, outputs, wrapping, sortie.noise_sigma, keys)
             pooled["measured"].append(measured)
             for name, values in predicted.items():
                 pooled["predicted"][name].append(values)
@@ -367,7 +367,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
                 traces[mode, sortie.id] = _trace(sortie, time_s, measured, predicted)
         keys = {"mode": mode, "sortie": "all", "held_out": all(s.seen_in is None for s in sorties)}
         counts = [len(m) for m in pooled["measured"]]
-        metric_rows += _score(np.concatenate(pooled["measured"]),
+        metric_rows += score_predictions(np.concatenate(pooled["measured"]),
                               {name: np.concatenate(v) for name, v in pooled["predicted"].items()},
                               outputs, wrapping, _pooled_sigma(sorties, counts), keys)
 

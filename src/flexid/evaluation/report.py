@@ -48,16 +48,18 @@ def _modes(metrics: pd.DataFrame) -> list[str]:
     return list(dict.fromkeys(metrics["mode"]))
 
 
-def summary_table(metrics: pd.DataFrame, sortie: str = "all") -> str:
-    """Mean NRMSE and mean fit % over the outputs, per mode and predictor."""
+def summary_table(metrics: pd.DataFrame, sortie: str = "all", subject: str = "network") -> str:
+    """Mean NRMSE and mean fit % over the outputs, per mode and predictor; the skills of
+    ``subject`` (the predictor under test)."""
     mean = metrics[(metrics.channel == "mean") & (metrics.sortie == sortie)]
     predictors = list(dict.fromkeys(mean.predictor))
     header = ["mode"] + [f"{LABELS.get(p, p)} NRMSE" for p in predictors] + \
-             [f"{LABELS.get(p, p)} fit %" for p in predictors] + ["network skill vs persistence", "vs ARX"]
+             [f"{LABELS.get(p, p)} fit %" for p in predictors] + [f"{LABELS.get(subject, subject)} skill vs persistence",
+                                                                  "vs ARX"]
     rows = []
     for mode in _modes(mean):
         by = mean[mean["mode"] == mode].set_index("predictor")
-        network = by.loc["network"] if "network" in by.index else None
+        network = by.loc[subject] if subject in by.index else None
         rows.append([mode] + [_number(by.loc[p, "nrmse"]) for p in predictors]
                     + [_number(by.loc[p, "fit_pct"], 3) for p in predictors]
                     + [_number(network["skill_vs_persistence"], 3) if network is not None else "",
@@ -65,14 +67,14 @@ def summary_table(metrics: pd.DataFrame, sortie: str = "all") -> str:
     return _table(header, rows)
 
 
-def channel_table(metrics: pd.DataFrame, mode: str, sortie: str = "all") -> str:
-    """Per channel: RMSE of each predictor, the network's skill over both baselines, RMSE/σ."""
+def channel_table(metrics: pd.DataFrame, mode: str, sortie: str = "all", subject: str = "network") -> str:
+    """Per channel: RMSE of each predictor, ``subject``'s skill over both baselines, RMSE/σ."""
     rows_of = metrics[(metrics["mode"] == mode) & (metrics.sortie == sortie) & (metrics.channel != "mean")]
     predictors = list(dict.fromkeys(rows_of.predictor))
     pivot = rows_of.pivot(index="channel", columns="predictor", values="rmse")
-    network = rows_of[rows_of.predictor == "network"].set_index("channel")
+    network = rows_of[rows_of.predictor == subject].set_index("channel")
     header = ["channel"] + [f"RMSE {LABELS.get(p, p)}" for p in predictors] + \
-             ["skill vs persistence", "skill vs ARX", "network RMSE/σ"]
+             ["skill vs persistence", "skill vs ARX", f"{LABELS.get(subject, subject)} RMSE/σ"]
     rows = []
     for channel in dict.fromkeys(rows_of.channel):
         rows.append([channel] + [_number(pivot.loc[channel, p]) for p in predictors]
@@ -111,7 +113,7 @@ def report_markdown(evaluation: Evaluation) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _json_ready(frame: pd.DataFrame) -> list[dict]:
+def json_records(frame: pd.DataFrame) -> list[dict]:
     records = frame.astype(object).where(frame.notna(), None).to_dict(orient="records")
     return [{k: (v.item() if isinstance(v, np.generic) else v) for k, v in r.items()} for r in records]
 
@@ -152,7 +154,7 @@ def write_outputs(evaluation: Evaluation, out_dir: Path, channels: ChannelSet, d
                      "segments": [list(map(int, seg)) for seg in s.segments], "held_out": s.seen_in is None,
                      "seen_in": s.seen_in} for s in e.sorties],
         "notes": e.notes,
-        "metrics": _json_ready(e.metrics),
+        "metrics": json_records(e.metrics),
     }
     write_atomic(paths["metrics.json"], lambda f: f.write(json.dumps(document, indent=1).encode()))
     markdown = report_markdown(e)

@@ -1,0 +1,5 @@
+# Extended MRAN: MRAN's growth and pruning, the EKF updating only the winner unit.
+defaults:
+  - mran
+  - _self_
+_target_: flexid.recursive.EMRAN
