@@ -13,7 +13,7 @@ from hydra import compose, initialize_config_module
 
 from flexid.compare import comparison_table, load_metrics
 from flexid.config import CONFIG_MODULE
-from flexid.online import replay, write_outputs
+from flexid.online import percent_rmse, replay, write_outputs
 from tests.helpers.campaign import TINY_LAYOUT, write_tiny_campaign
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.sortie.SortieWarning")
@@ -44,6 +44,29 @@ def test_rls_replay_scores_every_held_out_sample_beside_the_baselines(campaign, 
     assert counts["all"] == counts["te1"] + counts["te2"]
     assert summary["steps"] == counts["all"] and summary["median_ms"] > 0
     assert all(t.n_hidden.max() == 0 for t in traces)  # RLS has no hidden units
+    assert set(summary["pct_rmse"]) == {"rls", "persistence", "linear_arx"}
+
+
+def test_percent_rmse_by_hand():
+    measured = np.array([[3.0, 179.0], [4.0, 179.0]])
+    predicted = np.array([[0.0, -179.0], [0.0, 179.0]])  # heading off by 2° across ±180°, then exact
+    table = percent_rmse(measured, predicted, ["a", "psi_deg"], [False, True])
+    assert table["a"] == pytest.approx(100.0)  # RMSE sqrt(12.5) over RMS sqrt(12.5)
+    assert table["psi_deg"] == pytest.approx(100 * np.sqrt(2.0) / 179.0)
+    assert table["mean"] == pytest.approx((table["a"] + table["psi_deg"]) / 2)
+
+
+LEARNERS = sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "conf" / "learner").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("learner", LEARNERS)
+def test_every_learner_config_replays_a_held_out_sortie(campaign, tmp_path, learner):
+    extra = SMALL_MULTINET if learner == "multinet" else []
+    metrics, traces, summary = replay(online_config(campaign, learner, "replay_seconds=0.5",
+                                                    "data.test_sorties=[te2]", *extra), tmp_path)
+    subject = summary["subject"]
+    rows = metrics[(metrics.predictor == subject) & (metrics.sortie == "te2") & (metrics.channel != "mean")]
+    assert len(rows) == 13 and rows.rmse.notna().all() and summary["steps"] == 51
 
 
 def test_each_sortie_starts_a_fresh_learner(campaign, tmp_path):

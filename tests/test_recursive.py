@@ -1,6 +1,8 @@
 """Online learners: RLS with a constant trace, RPE-trained MLP/HMLP, RBF, MRAN and EMRAN."""
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -238,3 +240,16 @@ def test_mran_gradient_matches_finite_differences():
     phi = np.exp(-squared_distances / mran.widths**2)
     analytic = mran._gradient(np.arange(mran.n_hidden), phi, offsets, squared_distances)
     np.testing.assert_allclose(analytic, finite_difference_jacobian(mran.predict, mran.w, x), atol=1e-8)
+
+
+@pytest.mark.parametrize("make", [
+    lambda: ConstantTraceRLS(3, 2), lambda: RecursiveMLP(3, 4, 2), lambda: RecursiveMLP(3, 4, 2, hybrid=True),
+    lambda: RecursiveRBF(np.random.default_rng(0).normal(size=(5, 3)), width=1.5, n_outputs=2),
+    lambda: MRAN(3, 2), lambda: EMRAN(3, 2)], ids=["rls", "mlp", "hmlp", "rbf", "mran", "emran"])
+def test_a_deep_copy_learns_exactly_like_the_original(make):
+    # flexid-online copies one prototype learner per sortie: the copy must be a working learner.
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(200, 3))
+    y = np.column_stack([np.tanh(x[:, 0] + x[:, 1]), x[:, 2] * x[:, 0]])
+    original, copied = make(), copy.deepcopy(make())
+    np.testing.assert_array_equal(run_online(copied, x, y).predictions, run_online(original, x, y).predictions)

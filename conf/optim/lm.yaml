@@ -23,3 +23,4 @@ trainer:
   limit_train_batches: 1
   max_epochs: 100
   gradient_clip_val: null
+  log_every_n_steps: 1         # one step per epoch: log every one

@@ -17,6 +17,7 @@ time (the study's growth figures).
 from __future__ import annotations
 
 import copy
+import functools
 import inspect
 import io
 import json
@@ -32,9 +33,10 @@ from matplotlib.figure import Figure
 from omegaconf import DictConfig
 
 from flexid.atomic import write_atomic
+from flexid.channels import wrap_deg
 from flexid.datamodule import SortieDataModule, read_manifest, sortie_path
-from flexid.evaluation.evaluate import METRIC_COLUMNS, score_predictions
 from flexid.errors import ConfigError
+from flexid.evaluation.evaluate import METRIC_COLUMNS, score_predictions
 from flexid.evaluation.predictors import LinearARX, Persistence
 from flexid.evaluation.report import channel_table, json_records, summary_table
 from flexid.multinet import switching_count
@@ -70,10 +72,12 @@ def build_learner(learner_cfg: DictConfig, train_x: torch.Tensor, train_y: torch
     takes the map from a window's last row to each target's current value (normalised)."""
     factory = instantiate(learner_cfg)
     accepted = inspect.signature(factory).parameters
+    count = int(factory.keywords.get("n_centres", 40))
+    # n_centres says how many centres to pick here; the learner takes the centres themselves.
+    factory = functools.partial(factory.func, **{k: v for k, v in factory.keywords.items() if k != "n_centres"})
     sizes = {"n_inputs": train_x.shape[2], "n_regressors": train_x.shape[2], "n_outputs": train_y.shape[1],
              "feature_names": feature_names, "target_names": target_names, "seed": seed}
     if "centres" in accepted:
-        count = int(learner_cfg.get("n_centres", 40))
         pick = np.linspace(0, len(train_x) - 1, count).round().astype(np.int64)
         sizes["centres"] = train_x[pick, -1].numpy().astype(np.float64)
     if "train_windows" in accepted:
@@ -85,7 +89,7 @@ def build_learner(learner_cfg: DictConfig, train_x: torch.Tensor, train_y: torch
                                      normalizer.feature_std.double().numpy()[source])
         target_mean, target_std = normalizer.target_mean.double().numpy(), normalizer.target_std.double().numpy()
         sizes["current_state"] = (source, feature_std / target_std, (feature_mean - target_mean) / target_std)
-    return factory(**{k: v for k, v in sizes.items() if k in accepted and k != "n_centres"})
+    return factory(**{k: v for k, v in sizes.items() if k in accepted})
 
 
 def replay(cfg: DictConfig, run_dir: Path) -> tuple[pd.DataFrame, list[SortieReplay], dict]:
@@ -149,8 +153,9 @@ def replay(cfg: DictConfig, run_dir: Path) -> tuple[pd.DataFrame, list[SortieRep
             switches[sortie_id] = {k: int(switching_count(v).sum()) for k, v in selection.items()}
         traces.append(SortieReplay(sortie_id, windows.target_time_s.to_numpy()[ids], run.n_hidden, run.step_seconds,
                                    selection, streams["retrained"] if streams else None))
-    rows += score_predictions(np.concatenate(pooled["measured"]),
-                              {n: np.concatenate(v) for n, v in pooled["predicted"].items()}, outputs, wrapping,
+    all_measured = np.concatenate(pooled["measured"])
+    all_predicted = {n: np.concatenate(v) for n, v in pooled["predicted"].items()}
+    rows += score_predictions(all_measured, all_predicted, outputs, wrapping,
                               np.full(len(outputs), np.nan),
                               {"mode": "one_step", "sortie": "all", "held_out": all(r["held_out"] for r in rows)})
     metrics = pd.DataFrame(rows)
@@ -165,7 +170,8 @@ def replay(cfg: DictConfig, run_dir: Path) -> tuple[pd.DataFrame, list[SortieRep
                "sample_period_ms": 1e3 * period, "steps_over_period": int((steps > period).sum()),
                "steps": len(steps), "final_units": {t.sortie_id: int(t.n_hidden[-1]) for t in traces},
                # The studies' tables: MSE on the normalised targets, pooled over the sorties.
-               "normalised_mse": {n: float(np.concatenate(v).mean()) for n, v in pooled["normalised"].items()}}
+               "normalised_mse": {n: float(np.concatenate(v).mean()) for n, v in pooled["normalised"].items()},
+               "pct_rmse": {n: percent_rmse(all_measured, p, outputs, wrapping) for n, p in all_predicted.items()}}
     if switches:
         summary["switching_count"] = switches
         summary["offline_fits"] = {s.name: s.offline_fit for s in prototype.subsystems}
@@ -174,6 +180,20 @@ def replay(cfg: DictConfig, run_dir: Path) -> tuple[pd.DataFrame, list[SortieRep
         summary["retrained_fraction"] = {s.name: float(retrained[:, k].mean())
                                          for k, s in enumerate(prototype.subsystems)}
     return metrics[METRIC_COLUMNS], traces, summary
+
+
+def percent_rmse(measured: np.ndarray, predicted: np.ndarray, outputs, wrapping) -> dict[str, float]:
+    """The quadcopter study's %RMSE per output, 100 · RMSE / RMS(measured), in physical units
+    (the RMS about zero, so a channel with a large mean, altitude, scores small), and its mean
+    over outputs; heading errors wrapped to ±180°."""
+    errors = measured - predicted
+    wraps = np.asarray(wrapping, dtype=bool)
+    errors[:, wraps] = wrap_deg(errors[:, wraps])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        values = 100.0 * np.sqrt((errors ** 2).mean(axis=0)) / np.sqrt((measured ** 2).mean(axis=0))
+    table = dict(zip(outputs, map(float, values)))
+    table["mean"] = float(np.mean(values))
+    return table
 
 
 def _noise_sigma(datamodule: SortieDataModule, sortie_id: str, outputs) -> np.ndarray:
@@ -256,6 +276,12 @@ def report_markdown(metrics: pd.DataFrame, summary: dict, figures: list[str]) ->
         lines += [f"| {sortie} | {c['criterion 1']} | {c['criterion 2']} |"
                   for sortie, c in summary["switching_count"].items()]
         lines.append("")
+    names = list(summary["pct_rmse"])
+    lines += ["## %RMSE (100 · RMSE / RMS of the measured signal), pooled", "",
+              "| channel | " + " | ".join(names) + " |", "|:---|" + "---:|" * len(names)]
+    lines += [f"| {channel} | " + " | ".join(f"{summary['pct_rmse'][n][channel]:.3g}" for n in names) + " |"
+              for channel in summary["pct_rmse"][names[0]]]
+    lines.append("")
     lines += ["## Summary, pooled", "", summary_table(metrics, subject=subject), "",
               "## Per channel, pooled", "", channel_table(metrics, "one_step", subject=subject), ""]
     lines += [f"![{Path(f).stem}](figures/{f})" for f in figures] + [""]

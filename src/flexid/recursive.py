@@ -158,10 +158,7 @@ class RecursiveMLP:
             shapes.append((n_outputs, n_inputs))
         sizes = [int(np.prod(s)) for s in shapes]
         self.theta = np.zeros(sum(sizes))
-        views = [self.theta[a:b].reshape(s)
-                 for a, b, s in zip(np.cumsum([0] + sizes[:-1]), np.cumsum(sizes), shapes)]
-        self.W1, self.b1, self.W2, self.b2 = views[:4]
-        self.W_lin = views[4] if hybrid else None
+        self._blocks = [(a, b, s) for a, b, s in zip(np.cumsum([0] + sizes[:-1]), np.cumsum(sizes), shapes)]
         rng = np.random.default_rng(seed)
         # Small random weights: the hidden units start in tanh's linear region, all different.
         self.W1[:] = rng.normal(0.0, 1.0 / np.sqrt(n_inputs), self.W1.shape)
@@ -171,6 +168,19 @@ class RecursiveMLP:
         self.trace = float(self.theta.size if trace is None else trace)
         self.P = np.eye(self.theta.size) * (self.trace / self.theta.size)
         self._eye_out = np.eye(n_outputs)
+
+    # The named weights are views into theta made on each access, never stored: a stored view
+    # would survive copy.deepcopy as an independent array, and the copy would learn into theta
+    # while predicting with its frozen initial weights.
+    def _block(self, k: int) -> np.ndarray:
+        a, b, shape = self._blocks[k]
+        return self.theta[a:b].reshape(shape)
+
+    W1 = property(lambda self: self._block(0))
+    b1 = property(lambda self: self._block(1))
+    W2 = property(lambda self: self._block(2))
+    b2 = property(lambda self: self._block(3))
+    W_lin = property(lambda self: self._block(4) if self.hybrid else None)
 
     @property
     def n_hidden(self) -> int:

@@ -31,7 +31,8 @@ def main(cfg: DictConfig) -> None:
         print("\nMSE on normalised targets: " + ", ".join(f"{k} {v:.4g}" for k, v in summary["normalised_mse"].items()))
         print(f"switches (criterion 1, criterion 2) per sortie: "
               + ", ".join(f"{s} {c['criterion 1']}/{c['criterion 2']}" for s, c in summary["switching_count"].items()))
-    print(f"\nper-step time: mean {summary['mean_ms']:.3f} ms, median {summary['median_ms']:.3f} ms, "
+    print("\n%RMSE (mean over outputs): " + ", ".join(f"{k} {v['mean']:.3g}" for k, v in summary["pct_rmse"].items()))
+    print(f"per-step time: mean {summary['mean_ms']:.3f} ms, median {summary['median_ms']:.3f} ms, "
           f"max {summary['max_ms']:.3f} ms (sample period {summary['sample_period_ms']:.0f} ms); "
           f"hidden units at the end: {summary['final_units']}")
     print(f"report: {report}")
