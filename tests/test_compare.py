@@ -94,6 +94,19 @@ def test_one_window_gives_one_baseline_column_each_and_other_predictors_one_per_
     assert table.loc["altitude_m", "lstm_b narx"] == cell(second, "narx", "altitude_m")
 
 
+def test_an_online_replay_of_part_of_each_sortie_gets_its_own_baselines():
+    # flexid-online: no "network" rows, the learner as the predictor, fewer samples (replay_seconds)
+    ffnn = metrics_frame("ffnn", "FFNN", 1, seed=1)
+    online = metrics_frame("online_rls", "ConstantTraceRLS", 1, seed=2, predictors=("rls", "persistence", "linear_arx"))
+    online.loc[online.sortie == "all", "n"] = 240
+    table = comparison_table([ffnn, online])
+    assert list(table.columns) == ["ffnn (FFNN)", "persistence (window 1, 1,000 samples)",
+                                   "persistence (window 1, 240 samples)", "linear ARX (window 1, 1,000 samples)",
+                                   "linear ARX (window 1, 240 samples)", "online_rls rls"]
+    assert table.loc["alpha_deg", "persistence (window 1, 240 samples)"] == cell(online, "persistence", "alpha_deg")
+    assert table.loc["alpha_deg", "online_rls rls"] == cell(online, "rls", "alpha_deg")
+
+
 def test_a_leaked_sortie_marks_the_columns_that_used_it(runs):
     frames, _ = runs
     leaky = metrics_frame("lstm", "LSTMNet", 50, seed=2, leaked=("eolo-sim-08",))

@@ -2,7 +2,9 @@
 
 A table has one row per output channel (file order) plus a final mean row, and one column per
 run's network, then the baselines (persistence, linear ARX) once per distinct input window,
-then any other predictor once per run.
+then any other predictor once per run. Baselines scored on different samples with the same
+window (an online learner replaying part of each sortie) get a column each, labelled with the
+sample count.
 """
 from __future__ import annotations
 
@@ -107,15 +109,30 @@ def comparison_table(frames: list[pd.DataFrame], metric: str = "rmse", mode: str
         columns[label + (" [LEAKED]" if leaked else "")] = values
 
     for label, frame in zip(labels, frames):
-        add(f"{label} ({frame['model'].iloc[0]})", frame, "network")
-    windows = list(dict.fromkeys(int(f["window"].iloc[0]) for f in frames))
+        if (frame["predictor"] == "network").any():  # an online learner's run has no "network"
+            add(f"{label} ({frame['model'].iloc[0]})", frame, "network")
+
+    def scored_on(frame) -> tuple[int, int]:
+        """The samples a run's baselines were scored on here: its window, and their count."""
+        rows = frame[(frame["mode"] == mode) & (frame["sortie"] == sortie) & (frame["channel"] == "mean")]
+        count = int(rows["n"].iloc[0]) if len(rows) and "n" in rows and pd.notna(rows["n"].iloc[0]) else -1
+        return int(frame["window"].iloc[0]), count
+
+    groups = list(dict.fromkeys(scored_on(f) for f in frames))
+    windows = [w for w, _ in groups]
     for predictor, name in BASELINES.items():
-        for window in windows:
-            # The first run with this window that scored the baseline stands for all of them.
-            frame = next((f for f in frames if int(f["window"].iloc[0]) == window
+        for window, count in groups:
+            # The first run scored on these samples stands for all of them.
+            frame = next((f for f in frames if scored_on(f) == (window, count)
                           and (f["predictor"] == predictor).any()), None)
-            if frame is not None:
-                add(name if len(windows) == 1 else f"{name} (window {window})", frame, predictor)
+            if frame is None:
+                continue
+            if len(groups) == 1:
+                add(name, frame, predictor)
+            elif windows.count(window) == 1:
+                add(f"{name} (window {window})", frame, predictor)
+            else:  # same window, other samples (an online replay of part of each sortie)
+                add(f"{name} (window {window}, {count:,} samples)", frame, predictor)
     for label, frame in zip(labels, frames):
         for predictor in dict.fromkeys(frame["predictor"]):
             if predictor != "network" and predictor not in BASELINES:
