@@ -118,12 +118,13 @@ def comparison_table(frames: list[pd.DataFrame], metric: str = "rmse", mode: str
         count = int(rows["n"].iloc[0]) if len(rows) and "n" in rows and pd.notna(rows["n"].iloc[0]) else -1
         return int(frame["window"].iloc[0]), count
 
-    groups = list(dict.fromkeys(scored_on(f) for f in frames))
+    samples = [scored_on(f) for f in frames]
+    groups = list(dict.fromkeys(samples))
     windows = [w for w, _ in groups]
     for predictor, name in BASELINES.items():
         for window, count in groups:
             # The first run scored on these samples stands for all of them.
-            frame = next((f for f in frames if scored_on(f) == (window, count)
+            frame = next((f for f, on in zip(frames, samples) if on == (window, count)
                           and (f["predictor"] == predictor).any()), None)
             if frame is None:
                 continue

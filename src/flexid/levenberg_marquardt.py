@@ -53,6 +53,11 @@ class LMResult:
     retries: list[int] = field(default_factory=list)  # rejected steps before each accepted one
 
 
+def too_large(n_residuals: int, n_params: int, settings: LMSettings) -> bool:
+    """Whether J (residuals × parameters) or JᵀJ would exceed ``settings.max_jacobian_entries``."""
+    return max(n_residuals * n_params, n_params ** 2) > settings.max_jacobian_entries
+
+
 def fit_levenberg_marquardt(model: nn.Module, inputs: Tensor, targets: Tensor,
                             settings: LMSettings = LMSettings(),
                             weights: Tensor | None = None) -> LMResult:
@@ -67,8 +72,8 @@ def fit_levenberg_marquardt(model: nn.Module, inputs: Tensor, targets: Tensor,
     parameters = {name: p for name, p in model.named_parameters() if p.requires_grad}
     n_params = sum(p.numel() for p in parameters.values())
     n_residuals = targets.numel()
-    largest = max(n_residuals * n_params, n_params ** 2)
-    if largest > settings.max_jacobian_entries:
+    if too_large(n_residuals, n_params, settings):
+        largest = max(n_residuals * n_params, n_params ** 2)
         raise ValueError(
             f"Levenberg–Marquardt on {n_residuals} residuals × {n_params} parameters is too "
             f"large: J or JᵀJ would have {largest:.3g} entries (limit "

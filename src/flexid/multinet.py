@@ -256,9 +256,10 @@ class MultiNetwork:
                  offline: Mapping, online: Mapping, selection: Mapping, seed: int = 0,
                  current_state: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None):
         feature_names, target_names = list(feature_names), list(target_names)
-        self.online_increment = str(online.get("predict", "increment")) == "increment"
-        if str(online.get("predict", "increment")) not in ("increment", "absolute"):
-            raise ConfigError(f"learner.online.predict must be 'increment' or 'absolute', got '{online['predict']}'")
+        predict = str(online.get("predict", "increment"))
+        if predict not in ("increment", "absolute"):
+            raise ConfigError(f"learner.online.predict must be 'increment' or 'absolute', got '{predict}'")
+        self.online_increment = predict == "increment"
         if self.online_increment and current_state is None:
             raise ConfigError("learner.online.predict=increment needs every target among the inputs (its current value)")
         # Target j's current value in normalised target units: window[-1, source[j]] * scale[j] + offset[j].

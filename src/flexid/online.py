@@ -33,10 +33,10 @@ from matplotlib.figure import Figure
 from omegaconf import DictConfig
 
 from flexid.atomic import write_atomic
-from flexid.channels import wrap_deg
 from flexid.datamodule import SortieDataModule, read_manifest, sortie_path
 from flexid.errors import ConfigError
-from flexid.evaluation.evaluate import METRIC_COLUMNS, score_predictions
+from flexid.evaluation.evaluate import METRIC_COLUMNS, noise_sigma, score_predictions
+from flexid.evaluation.metrics import errors
 from flexid.evaluation.predictors import LinearARX, Persistence
 from flexid.evaluation.report import channel_table, json_records, summary_table
 from flexid.multinet import switching_count
@@ -186,21 +186,19 @@ def percent_rmse(measured: np.ndarray, predicted: np.ndarray, outputs, wrapping)
     """The quadcopter study's %RMSE per output, 100 · RMSE / RMS(measured), in physical units
     (the RMS about zero, so a channel with a large mean, altitude, scores small), and its mean
     over outputs; heading errors wrapped to ±180°."""
-    errors = measured - predicted
-    wraps = np.asarray(wrapping, dtype=bool)
-    errors[:, wraps] = wrap_deg(errors[:, wraps])
+    error = errors(measured, predicted, wrapping)
     with np.errstate(divide="ignore", invalid="ignore"):
-        values = 100.0 * np.sqrt((errors ** 2).mean(axis=0)) / np.sqrt((measured ** 2).mean(axis=0))
+        values = 100.0 * np.sqrt((error ** 2).mean(axis=0)) / np.sqrt((measured ** 2).mean(axis=0))
     table = dict(zip(outputs, map(float, values)))
     table["mean"] = float(np.mean(values))
     return table
 
 
 def _noise_sigma(datamodule: SortieDataModule, sortie_id: str, outputs) -> np.ndarray:
-    """Each output's sensor noise σ from the sortie's metadata (NaN where it does not say)."""
+    """Each output's sensor noise σ from the sortie's metadata (NaN where it does not say); the
+    data module keeps arrays only, so the file is read again, for its channel set alone."""
     path = sortie_path(datamodule.data_dir, sortie_id, read_manifest(datamodule.data_dir), "held-out sortie")
-    sigma = read_sortie(path).metadata.get("noise_sigma") or {}
-    return np.array([float(sigma.get(name, np.nan)) for name in outputs])
+    return noise_sigma(read_sortie(path, channel_set=datamodule.channels).metadata, outputs)
 
 
 def growth_figure(traces: list[SortieReplay], learner_name: str) -> Figure:

@@ -14,6 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from flexid.datamodule import SortieDataModule
 from flexid.errors import ConfigError
+from flexid.levenberg_marquardt import too_large
 from flexid.normalization import Normalizer
 from flexid.plots import PredictionFigureCallback
 from flexid.training import IdentificationModule
@@ -47,7 +48,7 @@ def _check_levenberg_marquardt(module: IdentificationModule, cfg: DictConfig, ou
         raise ConfigError("optim=lm takes whole Levenberg–Marquardt steps: trainer.gradient_clip_val must be null")
     n_params = sum(p.numel() for p in module.model.parameters() if p.requires_grad)
     residuals = int(cfg.data.batch_size) * output_size
-    if max(residuals * n_params, n_params ** 2) > settings.max_jacobian_entries:
+    if too_large(residuals, n_params, settings):
         raise ConfigError(
             f"optim=lm: {cfg.model._target_.rsplit('.', 1)[-1]} has {n_params:,} parameters and data.batch_size="
             f"{cfg.data.batch_size} gives {residuals:,} residuals; their product {residuals * n_params:.3g} exceeds "

@@ -147,6 +147,12 @@ def _test_sortie_ids(requested, run_data: dict, data_dir: Path) -> list[str]:
     return ids
 
 
+def noise_sigma(metadata: dict, outputs) -> np.ndarray:
+    """Each output's sensor noise σ from a sortie's metadata, NaN where it does not say."""
+    sigma = metadata.get("noise_sigma") or {}
+    return np.array([float(sigma.get(name, np.nan)) for name in outputs])
+
+
 def _load_sortie(sortie_id: str, data_dir: Path, manifest: dict, channels: ChannelSet, module: IdentificationModule,
                  info: dict) -> HeldOutSortie:
     path = sortie_path(data_dir, sortie_id, manifest, "held-out sortie")
@@ -164,13 +170,12 @@ def _load_sortie(sortie_id: str, data_dir: Path, manifest: dict, channels: Chann
         features = moving_average(features, sortie.segments, int(run_data.get("prefilter_window", 5)))
     with torch.no_grad():
         rows = module.normalizer.normalize_inputs(torch.from_numpy(features))
-    sigma = sortie.metadata.get("noise_sigma") or {}
     splits = info.get("splits") or {}
     seen_in = next((s for s in ("train", "validation") if sortie_id in (splits.get(s) or [])), None)
     return HeldOutSortie(sortie_id, path, np.asarray(sortie.time_s), rows.float().contiguous(),
                          sortie.frame[list(channels.outputs)].to_numpy(dtype=np.float64),
                          [tuple(s) for s in sortie.segments],
-                         np.array([float(sigma.get(name, np.nan)) for name in channels.outputs]), seen_in)
+                         noise_sigma(sortie.metadata, channels.outputs), seen_in)
 
 
 def fit_linear_arx(run_data: dict, data_dir: Path, module: IdentificationModule, max_windows: int,
