@@ -3,6 +3,7 @@
 #   flexid-train -m model=ffnn,lstm seed=1,2,3
 #   flexid-train experiment=paper_lstm
 #   flexid-train debug=fast
+#   flexid-train task=coefficients
 defaults:
   - _self_
   - channels: eolo
@@ -12,6 +13,7 @@ defaults:
   - optim: adam            # after trainer: optim=lm sets trainer options
   - callbacks: default
   - logger: tensorboard
+  - task: dynamics         # task=coefficients: the coefficient network (flexid-derivatives)
   - experiment: null
   - hparams_search: null
   - debug: null

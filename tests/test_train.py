@@ -137,7 +137,7 @@ def tensorboard_events(run_dir: Path):
 
 # ---- every config composes ----------------------------------------------------------------------
 
-GROUP_FILES = sorted(f"{p.parent.name}={p.stem}" for group in ("model", "optim", "experiment", "debug", "trainer", "hparams_search")
+GROUP_FILES = sorted(f"{p.parent.name}={p.stem}" for group in ("model", "optim", "experiment", "debug", "trainer", "hparams_search", "task")
                      for p in (CONF / group).glob("*.yaml"))
 
 
@@ -159,7 +159,7 @@ def test_every_config_composes(choice):
 
 def test_the_default_groups_are_all_covered():
     groups = {c.split("=")[0] for c in GROUP_FILES}
-    assert {"model", "experiment", "debug", "trainer", "hparams_search"} <= groups
+    assert {"model", "experiment", "debug", "trainer", "hparams_search", "task"} <= groups
     assert {"paper_ffnn", "paper_lstm"} <= {c.split("=")[1] for c in GROUP_FILES if c.startswith("experiment=")}
 
 

@@ -18,4 +18,6 @@ memory_map: false            # true: cache per-sortie arrays as .npy and memory-
 cache_dir: null              # null: <data_dir>/.flexid-cache
 prefilter: null              # moving_average: causal per-segment smoothing before windowing (NARX study)
 prefilter_window: 5          # rows the moving average spans
+derive: null                 # coefficients: train on equation-error coefficients (task=coefficients)
+savgol_window_s: 0.11        # with derive: the angular accelerations' Savitzky-Golay window
 seed: ${seed}                 # the run's seed: a seed sweep also reshuffles

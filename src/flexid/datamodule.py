@@ -52,12 +52,41 @@ from flexid.atomic import write_atomic
 from flexid.errors import ConfigError, MissingChannelsError
 from flexid.normalization import TARGET_MODES, Normalizer
 from flexid.prefilter import PREFILTERS, moving_average
+from flexid.sortie import Sortie
 from flexid.sortie_file import read_sortie
 from flexid.windows import window_starts
 
 SPLITS = ("train", "validation", "test")
+DERIVATIONS = ("coefficients",)
 MANIFEST = "manifest.yaml"
 CACHE_FOLDER = ".flexid-cache"
+
+
+def read_derived(path: Path, channels: ChannelSet, derive: str | None, savgol_window_s: float = 0.11,
+                 sortie_id: str | None = None) -> Sortie:
+    """A sortie as a channel set needs it: logged channels, or (``derive="coefficients"``) its
+    equation-error coefficients beside the logged channels the set also names."""
+    name = sortie_id or path.stem
+    if derive is None:
+        try:
+            return read_sortie(path, channel_set=channels)
+        except MissingChannelsError as error:
+            raise ConfigError(f"sortie '{name}' cannot feed channel set '{channels.name}': {error}") from error
+    from flexid.aero.coefficients import coefficient_sortie, derived_channel_names
+
+    derived_names = derived_channel_names()
+    logged = [n for n in channels.required if n not in derived_names]
+    sortie = read_sortie(path)
+    missing = [n for n in channels.required if n not in derived_names and n not in sortie.frame.columns]
+    if missing:
+        raise ConfigError(f"sortie '{name}' ({path}) cannot feed channel set '{channels.name}': it lacks the "
+                          f"logged channels {missing}")
+    derived = coefficient_sortie(sortie, savgol_window_s, keep_channels=logged, source=str(path))
+    unusable = [n for n in channels.required if derived.frame[n].isna().all()]
+    if unusable:
+        raise ConfigError(f"sortie '{name}' ({path}): channel set '{channels.name}' needs {unusable}, which cannot be "
+                          f"derived from it ({'; '.join(derived.metadata['derived']['equation_error']['assumptions'])})")
+    return derived
 
 
 def read_manifest(data_dir: Path) -> dict:
@@ -274,6 +303,10 @@ class SortieDataModule(L.LightningDataModule):
         seed: seeds the epoch permutations.
         prefilter: ``None`` or ``"moving_average"`` (:mod:`flexid.prefilter`: causal, per segment),
             applied to inputs and targets alike; ``prefilter_window`` rows.
+        derive: ``None`` (the logged channels) or ``"coefficients"``: each sortie becomes its
+            equation-error coefficients and motion variables (:mod:`flexid.aero.coefficients`,
+            ``task=coefficients``), with ``savgol_window_s`` its angular-acceleration smoother;
+            logged channels the channel set names (the wing strains) come along.
     """
 
     def __init__(self, data_dir: str | os.PathLike = "data/eolo_sim", channels: Any = "eolo",
@@ -281,14 +314,23 @@ class SortieDataModule(L.LightningDataModule):
                  test_sorties: Sequence[str] | None = None, window: int = 1, delays: int | None = None,
                  horizon: int = 1, stride: int = 1, target_mode: str = "absolute", batch_size: int = 256,
                  shuffle: bool = True, memory_map: bool = False, cache_dir: str | os.PathLike | None = None,
-                 seed: int = 0, prefilter: str | None = None, prefilter_window: int = 5):
+                 seed: int = 0, prefilter: str | None = None, prefilter_window: int = 5,
+                 derive: str | None = None, savgol_window_s: float = 0.11):
         super().__init__()
         self.data_dir = Path(data_dir)
         self.channels = self._channel_set(channels)
         self.requested = {"train": train_sorties, "validation": val_sorties, "test": test_sorties}
-        for name, value in (("window", window), ("horizon", horizon), ("stride", stride), ("batch_size", batch_size)):
+        for name, value in (("window", window), ("stride", stride), ("batch_size", batch_size)):
             if not isinstance(value, (int, np.integer)) or value < 1:
                 raise ConfigError(f"data.{name} must be a whole number >= 1, got {value!r}")
+        # horizon 0: the target is on the window's last row (a static map, task=coefficients)
+        if not isinstance(horizon, (int, np.integer)) or horizon < 0:
+            raise ConfigError(f"data.horizon must be a whole number >= 0, got {horizon!r}")
+        if derive not in (None, *DERIVATIONS):
+            raise ConfigError(f"data.derive must be null or one of {list(DERIVATIONS)}, got '{derive}'")
+        if not isinstance(savgol_window_s, (int, float)) or savgol_window_s <= 0:
+            raise ConfigError(f"data.savgol_window_s must be a positive number of seconds, got {savgol_window_s!r}")
+        self.derive, self.savgol_window_s = derive, float(savgol_window_s)
         if delays is not None:
             if not isinstance(delays, (int, np.integer)) or delays < 0:
                 raise ConfigError(f"data.delays must be a whole number >= 0, got {delays!r}")
@@ -428,11 +470,7 @@ class SortieDataModule(L.LightningDataModule):
                 for split in SPLITS}
 
     def _read(self, sortie_id: str, path: Path) -> _SortieArrays:
-        try:
-            sortie = read_sortie(path, channel_set=self.channels)
-        except MissingChannelsError as error:
-            raise ConfigError(f"sortie '{sortie_id}' cannot feed channel set '{self.channels.name}': "
-                              f"{error}") from error
+        sortie = read_derived(path, self.channels, self.derive, self.savgol_window_s, sortie_id)
         features, targets = self.channels.features(sortie.frame), self.channels.targets(sortie.frame)
         if self.prefilter == "moving_average":
             features = moving_average(features, sortie.segments, self.prefilter_window)
@@ -445,7 +483,8 @@ class SortieDataModule(L.LightningDataModule):
     def _cache_folder(self) -> Path:
         # The arrays depend on the channel set's columns; a different set gets its own folder.
         key = json.dumps([self.channels.inputs, self.channels.outputs,
-                          [s.name for s in self.channels.specs if s.wraps], self.prefilter, self.prefilter_window])
+                          [s.name for s in self.channels.specs if s.wraps], self.prefilter, self.prefilter_window]
+                         + ([self.derive, self.savgol_window_s] if self.derive else []))
         return self.cache_dir / f"{self.channels.name}-{hashlib.sha1(key.encode()).hexdigest()[:10]}"
 
     def _cached(self, sortie_id: str, path: Path) -> _SortieArrays:

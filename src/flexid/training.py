@@ -148,11 +148,23 @@ class IdentificationModule(L.LightningModule):
                  prog_bar=stage == "val", rank_zero_only=True)
 
     def _output_scales(self) -> list[float | None]:
-        """Training std of each output's current value (every output is also an input), for the
-        dimensionless RMSE; None for heading, which enters as sin/cos and has no std in degrees."""
+        """Training std of each output, for the dimensionless RMSE: of its current value where
+        it is also an input, else (absolute targets, e.g. task=coefficients) of the target
+        itself; None for heading, which enters as sin/cos and has no std in degrees."""
         names, stds = self.normalizer.feature_names, self.normalizer.feature_std
-        return [None if wraps or name not in names else float(stds[names.index(name)])
-                for name, wraps in zip(self.outputs, self.wrapping)]
+        targets = self.normalizer.target_names
+        absolute = self.normalizer.target_mode == "absolute"
+        scales = []
+        for name, wraps in zip(self.outputs, self.wrapping):
+            if wraps:
+                scales.append(None)
+            elif name in names:
+                scales.append(float(stds[names.index(name)]))
+            elif absolute and name in targets:
+                scales.append(float(self.normalizer.target_std[targets.index(name)]))
+            else:
+                scales.append(None)
+        return scales
 
     def training_step(self, batch, batch_idx):
         if self.levenberg_marquardt is None:

@@ -124,7 +124,7 @@ def _check_channels(module: IdentificationModule, info: dict, requested: Any) ->
     return channels
 
 
-def _run_data_dir(info: dict) -> Path:
+def run_data_dir(info: dict) -> Path:
     """Where the run's data were: the absolute folder recorded at training time if it still
     exists, else the config's (possibly relative) ``data.data_dir``."""
     recorded = info.get("data_dir")
@@ -133,7 +133,7 @@ def _run_data_dir(info: dict) -> Path:
     return Path(info["config"]["data"]["data_dir"])
 
 
-def _test_sortie_ids(requested, run_data: dict, data_dir: Path) -> list[str]:
+def held_out_sortie_ids(requested, run_data: dict, data_dir: Path) -> list[str]:
     ids = requested if requested is not None else run_data.get("test_sorties")
     if ids is None:
         split = read_manifest(data_dir).get("split") or {}
@@ -292,7 +292,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     info = module.hparams["run_info"]
     channels = _check_channels(module, info, cfg.get("channels"))
     run_data = dict(info["config"]["data"])
-    data_dir = Path(cfg.data.data_dir) if cfg.data.data_dir else _run_data_dir(info)
+    data_dir = Path(cfg.data.data_dir) if cfg.data.data_dir else run_data_dir(info)
     window, horizon, fs_hz = int(info["sizes"]["window"]), int(run_data.get("horizon", 1)), float(info["fs_hz"])
     outputs = tuple(info["outputs"])
     wrapping = tuple(channels.spec(n).wraps for n in outputs)
@@ -304,7 +304,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
                      f"row, so only one-step is evaluated")
 
     manifest = read_manifest(data_dir)
-    ids = _test_sortie_ids(cfg.data.test_sorties, run_data, data_dir)
+    ids = held_out_sortie_ids(cfg.data.test_sorties, run_data, data_dir)
     sorties = [_load_sortie(i, data_dir, manifest, channels, module, info) for i in ids]
     for sortie in sorties:
         if sortie.seen_in:

@@ -28,7 +28,8 @@ from scipy import signal
 from flexid.atomic import write_atomic
 from flexid.errors import ConfigError
 from flexid.simulator import autopilot as ap
-from flexid.simulator.aircraft import Aircraft, pack_parameters
+from flexid.simulator.aircraft import AIR_DENSITY_KGPM3, Aircraft, pack_parameters
+from flexid.simulator.derivatives import derivative_table
 from flexid.simulator.dynamics import record_size, run_batch
 from flexid.simulator.maneuvers import MANEUVERS, FlightPlan, TrimTable, build_schedule
 from flexid.simulator.sensors import CHANNELS, NoiseModel, add_noise, ideal_channels
@@ -221,6 +222,8 @@ def to_sortie(p: PreparedSortie, record: np.ndarray, settings: SimulatorSettings
             "anti_alias": {"type": "Butterworth, causal", "order": settings.anti_alias_order,
                            "cutoff_hz": settings.anti_alias_cutoff_fraction * settings.fs_hz},
             "flexible": spec.flexible,
+            # what turns measured forces into coefficients (flexid.aero.coefficients)
+            "atmosphere": {"model": "constant density", "air_density_kgpm3": AIR_DENSITY_KGPM3},
             "modes": p.structure.modes_metadata(),
             "turbulence": {"model": "Dryden MIL-F-8785C, JSBSim FGWinds Tustin form", "level": spec.turbulence,
                            "w20_mps": spec.w20_mps, "L_u_m": L_u, "L_w_m": L_w, "sigma_u_mps": sig_u,
@@ -232,6 +235,8 @@ def to_sortie(p: PreparedSortie, record: np.ndarray, settings: SimulatorSettings
             "dropouts_s": [[float(a), float(b)] for a, b in spec.dropouts],
             "sensor_errors": settings.noise.metadata(),
             "autopilot_gains": asdict(settings.autopilot),
+            # the truth for identified derivatives, for this sortie's own aircraft (~30 ms)
+            "stability_derivatives": derivative_table(p.params, p.structure, spec.altitude_m, TRIM_SPEEDS_MPS),
         },
     }
     attachments = {"sensor_positions.json": json.dumps(p.structure.sensor_positions(), indent=1).encode()}
