@@ -307,6 +307,17 @@ def test_flexid_derivatives_tables_runs_with_and_without_the_wing(coefficient_ru
     assert len(side) == len(rows) and any("coefficients_wing" in c for c in side.columns)
     wing = json.loads((coefficient_runs["wing"] / "derivatives" / "derivatives.json").read_text())
     assert wing["channel_set"] == "coefficients_wing"
+    # other sorties: their own folder, the held-out table stays
+    other = _run("flexid-derivatives", str(coefficient_runs["plain"]), "--sorties", "s2", cwd=tmp_path)
+    assert other.returncode == 0, other.stderr[-3000:]
+    assert json.loads((coefficient_runs["plain"] / "derivatives_s2" / "derivatives.json").read_text())["sorties"] == ["s2"]
+    assert json.loads((coefficient_runs["plain"] / "derivatives" / "derivatives.json").read_text())["sorties"] == ["s3"]
+    assert "sorties ['s2'] were in the run's training or validation split" in other.stdout
+
+
+def test_flexid_evaluate_sends_a_coefficient_run_to_flexid_derivatives(coefficient_runs, tmp_path):
+    result = _run("flexid-evaluate", f"run={coefficient_runs['plain']}", cwd=tmp_path)
+    assert result.returncode == 2 and "flexid-derivatives" in result.stderr and "Traceback" not in result.stderr
 
 
 def test_flexid_derivatives_refuses_a_run_of_another_task(flown_campaign, tmp_path):

@@ -106,6 +106,7 @@ class Identification:
     fits: dict[str, Fit]
     samples: Samples
     notes: list[str]
+    folder: str = "derivatives"  # under the run: derivatives/ for its held-out sorties, else named by sortie
 
 
 def identify(run, sorties=None, maneuvers=None, delta_fraction: float = 0.05, data_dir=None,
@@ -133,7 +134,8 @@ def identify(run, sorties=None, maneuvers=None, delta_fraction: float = 0.05, da
     splits = info.get("splits") or {}
     seen = [i for i in ids if i in (splits.get("train") or []) + (splits.get("validation") or [])]
     if seen:
-        notes.append(f"sorties {seen} were seen in training: these derivatives are not held-out estimates")
+        notes.append(f"sorties {seen} were in the run's training or validation split: these are not held-out "
+                     f"estimates")
     logged_inputs = [n for n in channels.inputs if n not in derived_channel_names()]
     coefficients = [c for c in channels.outputs if c in MODEL_STRUCTURE]
     fits = fit_least_squares(samples, coefficients, logged_inputs)
@@ -145,4 +147,7 @@ def identify(run, sorties=None, maneuvers=None, delta_fraction: float = 0.05, da
         notes.append("no sortie carries simulator.stability_derivatives: no truth to compare with")
     truth = truth_at([t or {} for t in samples.truth_tables], samples.airspeed_by_sortie, names)
     table = derivative_table(names, truth, fits, per_sample, len(samples.frame), samples.sorties)
-    return Identification(str(run_dir), channels.name, table, fits, samples, notes + samples.assumptions)
+    folder = "derivatives" if sorties is None else "derivatives_" + "+".join(ids)
+    if maneuvers:
+        folder += "_" + "+".join(maneuvers)
+    return Identification(str(run_dir), channels.name, table, fits, samples, notes + samples.assumptions, folder)

@@ -8,7 +8,8 @@
 - ``<id>.coefficients.png``: the coefficients against time, maneuvers shaded;
 - ``<id>.least_squares.md``: the sortie's own least-squares derivatives over its maneuvers.
 
-``flexid-derivatives``, in ``<run>/derivatives/``: ``derivatives.md``, ``derivatives.csv``,
+``flexid-derivatives``, in ``<run>/derivatives/`` (``<run>/derivatives_<sorties>[_<maneuvers>]/``
+when sorties or maneuvers are named): ``derivatives.md``, ``derivatives.csv``,
 ``derivatives.json``; the table also goes to the run's TensorBoard as text.
 """
 from __future__ import annotations
@@ -95,7 +96,7 @@ def identification_markdown(result: Identification) -> str:
 
 
 def write_identification(result: Identification, tensorboard: bool = True) -> dict[str, Path]:
-    out = Path(result.run) / "derivatives"
+    out = Path(result.run) / result.folder
     markdown = identification_markdown(result)
     rows = result.table.rows
     document = {"run": result.run, "channel_set": result.channel_set, "sorties": result.table.sorties,
@@ -109,7 +110,7 @@ def write_identification(result: Identification, tensorboard: bool = True) -> di
 
         writer = SummaryWriter(log_dir=str(Path(result.run) / "tensorboard"))
         try:
-            writer.add_text("derivatives/table", markdown)
+            writer.add_text(f"{result.folder}/table", markdown)
         finally:
             writer.close()
     return paths

@@ -6,7 +6,8 @@
 RUN is a ``flexid-train task=coefficients`` run folder (or checkpoint). For each run: on its
 held-out sorties (or ``--sorties``), over their maneuvers, the table of truth, least squares ±
 standard error, Delta method and partial differentiation ± scatter, with errors against the
-truth; written to ``<run>/derivatives/`` and the run's TensorBoard. With several runs (with
+truth; written to ``<run>/derivatives/`` (``<run>/derivatives_<sorties>/`` with ``--sorties``)
+and the run's TensorBoard. With several runs (with
 and without the wing signals), also a side-by-side table, ``PREFIX.md`` and ``PREFIX.csv``.
 Bad input prints one line and exits 2.
 """

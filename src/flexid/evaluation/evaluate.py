@@ -290,8 +290,11 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     checkpoint, run_dir = resolve_checkpoint(cfg.run, cfg.checkpoint)
     module = load_checkpoint(checkpoint)
     info = module.hparams["run_info"]
-    channels = _check_channels(module, info, cfg.get("channels"))
     run_data = dict(info["config"]["data"])
+    if run_data.get("derive"):
+        raise ConfigError(f"run {run_dir} maps motion variables to derived {run_data['derive']} (data.derive), not "
+                          f"states to next states: there is nothing to run one-step or free; use flexid-derivatives")
+    channels = _check_channels(module, info, cfg.get("channels"))
     data_dir = Path(cfg.data.data_dir) if cfg.data.data_dir else run_data_dir(info)
     window, horizon, fs_hz = int(info["sizes"]["window"]), int(run_data.get("horizon", 1)), float(info["fs_hz"])
     outputs = tuple(info["outputs"])
