@@ -94,6 +94,16 @@ def test_one_window_gives_one_baseline_column_each_and_other_predictors_one_per_
     assert table.loc["altitude_m", "lstm_b narx"] == cell(second, "narx", "altitude_m")
 
 
+def test_an_arx_on_other_inputs_gets_its_own_column_persistence_does_not():
+    eolo = metrics_frame("narx_eolo", "NARX", 2, seed=1).assign(channel_set="eolo")
+    rigid = metrics_frame("narx_rigid", "NARX", 2, seed=2).assign(channel_set="rigid")
+    table = comparison_table([eolo, rigid])
+    assert list(table.columns) == ["narx_eolo (NARX)", "narx_rigid (NARX)", "persistence",
+                                   "linear ARX (window 2, channels eolo)", "linear ARX (window 2, channels rigid)"]
+    assert table.loc["alpha_deg", "linear ARX (window 2, channels rigid)"] == cell(rigid, "linear_arx", "alpha_deg")
+    assert table.loc["alpha_deg", "persistence"] == cell(eolo, "persistence", "alpha_deg")
+
+
 def test_an_online_replay_of_part_of_each_sortie_gets_its_own_baselines():
     # flexid-online: no "network" rows, the learner as the predictor, fewer samples (replay_seconds)
     ffnn = metrics_frame("ffnn", "FFNN", 1, seed=1)

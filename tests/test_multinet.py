@@ -168,3 +168,8 @@ def test_multinetwork_rejects_subsystems_that_do_not_cover_every_target():
                               "lateral": {"states": ["b"], "controls": ["u2"]}})
     with pytest.raises(ConfigError, match="channel 'elevator_deg'"):
         _multinet(subsystems={**SUBSYSTEMS, "longitudinal": {"states": ["a"], "controls": ["elevator_deg"]}})
+
+
+def test_an_offline_fit_too_large_for_levenberg_marquardt_is_a_setting_error():
+    with pytest.raises(ConfigError, match="lower learner.offline.samples or learner.offline.hidden"):
+        _multinet(offline={**OFFLINE_SETTINGS, "hidden": 1000})

@@ -4,7 +4,8 @@ A table has one row per output channel (file order) plus a final mean row, and o
 run's network, then the baselines (persistence, linear ARX) once per distinct input window,
 then any other predictor once per run. Baselines scored on different samples with the same
 window (an online learner replaying part of each sortie) get a column each, labelled with the
-sample count.
+sample count; a linear ARX fitted on another channel set (other inputs) gets its own column too,
+labelled with the set.
 """
 from __future__ import annotations
 
@@ -119,21 +120,24 @@ def comparison_table(frames: list[pd.DataFrame], metric: str = "rmse", mode: str
         return int(frame["window"].iloc[0]), count
 
     samples = [scored_on(f) for f in frames]
-    groups = list(dict.fromkeys(samples))
-    windows = [w for w, _ in groups]
+    # metrics.csv files written before the column existed: one unnamed set
+    channel_sets = [str(f["channel_set"].iloc[0]) if "channel_set" in f else "" for f in frames]
     for predictor, name in BASELINES.items():
-        for window, count in groups:
+        # Persistence depends on the outputs alone; the ARX also on the inputs, the channel set.
+        keys = [(on, cs if predictor == "linear_arx" else "") for on, cs in zip(samples, channel_sets)]
+        groups = list(dict.fromkeys(keys))
+        for key in groups:
+            (window, count), channel_set = key
             # The first run scored on these samples stands for all of them.
-            frame = next((f for f, on in zip(frames, samples) if on == (window, count)
-                          and (f["predictor"] == predictor).any()), None)
+            frame = next((f for f, k in zip(frames, keys) if k == key and (f["predictor"] == predictor).any()), None)
             if frame is None:
                 continue
-            if len(groups) == 1:
-                add(name, frame, predictor)
-            elif windows.count(window) == 1:
-                add(f"{name} (window {window})", frame, predictor)
-            else:  # same window, other samples (an online replay of part of each sortie)
-                add(f"{name} (window {window}, {count:,} samples)", frame, predictor)
+            parts = [f"window {window}"] if len(groups) > 1 else []
+            if len({c for (w, c), _ in groups if w == window}) > 1:  # an online replay of part of each sortie
+                parts.append(f"{count:,} samples")
+            if len({cs for on, cs in groups if on == (window, count)}) > 1:
+                parts.append(f"channels {channel_set}")
+            add(f"{name} ({', '.join(parts)})" if parts else name, frame, predictor)
     for label, frame in zip(labels, frames):
         for predictor in dict.fromkeys(frame["predictor"]):
             if predictor != "network" and predictor not in BASELINES:

@@ -57,7 +57,7 @@ import torch
 from torch import nn
 
 from flexid.errors import ConfigError
-from flexid.levenberg_marquardt import LMSettings, fit_levenberg_marquardt
+from flexid.levenberg_marquardt import LMSettings, fit_levenberg_marquardt, too_large
 
 ONLINE, OFFLINE = 0, 1
 
@@ -337,9 +337,13 @@ class MultiNetwork:
         X = torch.from_numpy(windows.reshape(len(windows), -1).astype(np.float64))
         Y = torch.from_numpy(targets.astype(np.float64))
         model = net.to_torch()
-        result = fit_levenberg_marquardt(model, X, Y, LMSettings(
-            max_iterations=int(settings["max_iterations"]), error_goal=float(settings["error_goal"]),
-            mu=float(settings.get("mu", 0.01))))
+        lm = LMSettings(max_iterations=int(settings["max_iterations"]), error_goal=float(settings["error_goal"]),
+                        mu=float(settings.get("mu", 0.01)))
+        if too_large(Y.numel(), net.n_params, lm):
+            raise ConfigError(f"learner.offline.samples={len(X)}: batch Levenberg–Marquardt on {Y.numel()} residuals × "
+                              f"{net.n_params} weights exceeds its {lm.max_jacobian_entries:.3g}-entry Jacobian limit; "
+                              f"lower learner.offline.samples or learner.offline.hidden")
+        result = fit_levenberg_marquardt(model, X, Y, lm)
         net.load_torch(model)
         return {"iterations": result.iterations, "stop_reason": result.stop_reason, "samples": len(X),
                 "mse": result.mse_history[-1], "parameters": net.n_params}

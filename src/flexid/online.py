@@ -162,6 +162,7 @@ def replay(cfg: DictConfig, run_dir: Path) -> tuple[pd.DataFrame, list[SortieRep
     metrics.insert(0, "run", run_dir.resolve().name)
     metrics.insert(1, "model", type(prototype).__name__)
     metrics.insert(2, "window", window)
+    metrics.insert(3, "channel_set", datamodule.channels.name)
     steps = np.concatenate([t.step_seconds for t in traces])
     period = 1.0 / datamodule.fs_hz
     summary = {"learner": learner_name, "subject": next(iter(normalised)), "window": window,

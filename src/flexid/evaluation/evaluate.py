@@ -42,7 +42,7 @@ from flexid.windows import window_starts
 log = logging.getLogger(__name__)
 
 PREDICTORS = ("network", "persistence", "linear_arx")
-METRIC_COLUMNS = ["run", "model", "window", "predictor", "mode", "sortie", "held_out", "channel", "n", "rmse",
+METRIC_COLUMNS = ["run", "model", "window", "channel_set", "predictor", "mode", "sortie", "held_out", "channel", "n", "rmse",
                   "nrmse", "r2", "fit_pct", "max_abs_error", "noise_sigma", "rmse_over_sigma",
                   "skill_vs_persistence", "skill_vs_arx"]
 
@@ -383,6 +383,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     metrics.insert(0, "run", run_name)
     metrics.insert(1, "model", model_name)
     metrics.insert(2, "window", window)
+    metrics.insert(3, "channel_set", channels.name)
     metrics = metrics[METRIC_COLUMNS]
     horizon_frame = pd.DataFrame(horizon_rows)
     return Evaluation(run_dir, checkpoint, run_name, model_name, window, outputs, wrapping, fs_hz,
