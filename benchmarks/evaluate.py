@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from flexid.channels import load_channel_set
-from flexid.evaluation.free_run import Feedback, free_run, one_step
+from flexid.evaluation.free_run import Feedback, StreamingLSTM, free_run, one_step
 from flexid.evaluation.predictors import LinearARX, Persistence
 from flexid.models import FFNN, LSTMNet
 from flexid.normalization import Normalizer
@@ -75,9 +75,11 @@ def main() -> None:
     for label, net, window in networks:
         predictors = {label: net.eval(), "persistence": Persistence(normalizer, target_index),
                       "linear ARX": LinearARX(n_features, window, n_targets).eval()}
+        if isinstance(net, LSTMNet):  # flexid-evaluate's lstm_state=stream (auto when they agree)
+            predictors = {label: net, f"{label}, streaming": StreamingLSTM(net)} | dict(list(predictors.items())[1:])
         for name, predictor in predictors.items():
             seconds = time_predictor(predictor, rows, window, feedback)
-            name = name if name == label else f"  {name} (window {window})"
+            name = name if name.startswith(label) else f"  {name} (window {window})"
             print(f"{name:<34} {window:>6} " + " ".join(f"{s:>16.2f}s" for s in seconds.values())
                   + f" {sum(seconds.values()):>7.1f}s")
     if args.run:

@@ -23,6 +23,12 @@ free_run:
 baselines:
   arx_max_windows: 60000   # training windows (evenly spaced) the linear ARX is fitted on
   arx_ridge: 1.0e-8        # relative ridge: neighbouring 100 Hz rows are nearly collinear
+# An LSTM: window re-runs every window from a zero state (the model as trained, ~50 recurrent
+# steps per prediction); stream carries the state from row to row (one step per prediction,
+# ~6x faster overall); auto checks the two against each other on the held-out sorties and
+# streams when no prediction differs by more than 1 % of the exact model's RMS error (report.md's
+# notes give the figure).
+lstm_state: auto
 batch_size: 4096           # windows per one-step batch
 threads: null              # torch intra-op threads; null: torch's default
 out_dir: null              # null: <run>/evaluation

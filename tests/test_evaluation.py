@@ -145,6 +145,65 @@ def test_the_lstm_pipeline_equals_re_running_every_window(activation, monkeypatc
     assert np.isnan(pipelined[1, 25:]).all() and not np.isnan(pipelined[2]).any()
 
 
+def _memoryless_or_not(net: LSTMNet, forget_bias: float, recurrent: bool) -> LSTMNet:
+    """Set an LSTM's forget gates (bias) and, optionally, silence its recurrent weights."""
+    with torch.no_grad():
+        for k in range(net.lstm.num_layers):
+            hidden = net.lstm.hidden_size
+            getattr(net.lstm, f"bias_ih_l{k}")[hidden:2 * hidden] = forget_bias
+            getattr(net.lstm, f"bias_hh_l{k}")[hidden:2 * hidden] = 0.0
+            if not recurrent:
+                getattr(net.lstm, f"weight_hh_l{k}").zero_()
+    return net
+
+
+def test_streaming_lstm_is_the_windowed_model_when_memory_is_shorter_than_the_window():
+    torch.manual_seed(0)
+    window = 6
+    norm = Normalizer(5, 3, target_mode="absolute")
+    feedback = Feedback(norm, [0, 1, 2], [False, False, False])
+    rows = torch.randn(300, 5)
+    measured = np.random.default_rng(0).normal(size=(300, 3))
+    starts = np.concatenate([np.arange(0, 120), np.arange(150, 290)])  # two runs (segments)
+    # forget gates shut and no recurrent weights: each step depends on its own row only
+    memoryless = _memoryless_or_not(LSTMNet(5, window, 3, hidden_size=8), -1e4, recurrent=False).eval()
+    streaming = free_run_module.StreamingLSTM(memoryless)
+    np.testing.assert_allclose(one_step(streaming, rows, starts, window, feedback),
+                               one_step(memoryless, rows, starts, window, feedback), atol=1e-6)
+    np.testing.assert_allclose(free_run(streaming, rows, np.array([0, 150]), 60, window, feedback),
+                               free_run(memoryless, rows, np.array([0, 150]), 60, window, feedback), atol=1e-5)
+    gaps = free_run_module.streaming_disagreement(memoryless, rows, measured, starts, window, 1, feedback, 50)
+    assert max(gaps.values()) < 1e-5
+
+    # forget gates wide open: the state remembers far beyond the window, and the check says so
+    remembering = _memoryless_or_not(LSTMNet(5, window, 3, hidden_size=8), 20.0, recurrent=True).eval()
+    gaps = free_run_module.streaming_disagreement(remembering, rows, measured, starts, window, 1, feedback, 50)
+    assert gaps["one_step"] > 0.05 and gaps["free_run"] > 0.05
+    # ...yet the first window of every run is the trained model's, from a zero state, either way
+    first = np.array([0, 150])
+    np.testing.assert_allclose(one_step(free_run_module.StreamingLSTM(remembering), rows, first, window, feedback),
+                               one_step(remembering, rows, first, window, feedback), atol=1e-6)
+
+
+def test_flexid_evaluate_streams_an_lstm_only_when_the_check_agrees():
+    from flexid.evaluation.evaluate import _lstm_network
+
+    torch.manual_seed(0)
+    norm = Normalizer(5, 3, target_mode="absolute")
+    feedback = Feedback(norm, [0, 1, 2], [False, False, False])
+    rows, measured = torch.randn(300, 5), np.random.default_rng(0).normal(size=(300, 3))
+    starts = np.arange(0, 290)
+    for forget_bias, recurrent, streams in ((-1e4, False, True), (20.0, True, False)):
+        net = _memoryless_or_not(LSTMNet(5, 6, 3, hidden_size=8), forget_bias, recurrent).eval()
+        notes = []
+        chosen = _lstm_network(net, "auto", rows, measured, starts, 6, 1, feedback, 50, notes)
+        assert isinstance(chosen, free_run_module.StreamingLSTM) == streams
+        assert ("streaming" if streams else "exactly") in notes[0]
+        assert _lstm_network(net, "window", rows, measured, starts, 6, 1, feedback, 50, []) is net
+    with pytest.raises(ConfigError, match="lstm_state must be one of"):
+        _lstm_network(net, "fast", rows, measured, starts, 6, 1, feedback, 50, [])
+
+
 def test_a_fed_back_heading_stays_on_the_unit_circle():
     norm = Normalizer(3, 2, target_mode="absolute")
     feedback = Feedback(norm, [1, 2], [True])

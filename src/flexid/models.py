@@ -136,8 +136,18 @@ class LSTMNet(nn.Module):
         """
         if isinstance(self.lstm, LinearActivationLSTM):
             return self.lstm.step(x, state)
-        _, state = self.lstm(x[:, None], state)
-        return state
+        # One fused cell per layer on nn.LSTM's own weights (what nn.LSTMCell runs): calling
+        # nn.LSTM on a one-row sequence costs ~10x more per step for its sequence machinery, and
+        # free-run is a loop of such steps. A test checks it against forward().
+        h0, c0 = state
+        hs, cs = [], []
+        for k in range(self.lstm.num_layers):
+            x, c = torch.lstm_cell(x, (h0[k], c0[k]), getattr(self.lstm, f"weight_ih_l{k}"),
+                                   getattr(self.lstm, f"weight_hh_l{k}"), getattr(self.lstm, f"bias_ih_l{k}"),
+                                   getattr(self.lstm, f"bias_hh_l{k}"))
+            hs.append(x)
+            cs.append(c)
+        return torch.stack(hs), torch.stack(cs)
 
 
 class NARX(nn.Module):

@@ -29,9 +29,10 @@ from omegaconf import DictConfig, OmegaConf
 from flexid.channels import ChannelSet, load_channel_set
 from flexid.datamodule import read_manifest, sortie_path
 from flexid.errors import ConfigError, MissingChannelsError
-from flexid.evaluation.free_run import Feedback, free_run, one_step
+from flexid.evaluation.free_run import Feedback, StreamingLSTM, free_run, one_step, streaming_disagreement
 from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, skill
 from flexid.evaluation.predictors import LinearARX, Persistence
+from flexid.models import LSTMNet
 from flexid.prefilter import moving_average
 from flexid.sortie import SortieWarning
 from flexid.sortie_file import read_sortie
@@ -201,6 +202,36 @@ def fit_linear_arx(run_data: dict, data_dir: Path, module: IdentificationModule,
 
 # ---- prediction plans ---------------------------------------------------------------------------------
 
+LSTM_STATES = ("auto", "window", "stream")
+# Streaming stands in for the exact model when no prediction of the check moves by more than 1 %
+# of the exact model's own RMS error: no score of the checked samples can then move by more.
+STREAMING_TOLERANCE = 0.01
+
+
+def _lstm_network(net: LSTMNet, lstm_state: str, rows: torch.Tensor, measured: np.ndarray, starts: np.ndarray,
+                  window: int, horizon: int, feedback: Feedback, free_run_steps: int, notes: list[str]):
+    """The LSTM as evaluated: exact (every window from a zero state, as trained) or streaming
+    (:class:`StreamingLSTM`, the state carried), the two measured against each other first
+    unless ``lstm_state=window``."""
+    if lstm_state not in LSTM_STATES:
+        raise ConfigError(f"lstm_state must be one of {list(LSTM_STATES)}, got '{lstm_state}'")
+    if lstm_state == "window":
+        notes.append("LSTM evaluated exactly, every window from a zero state (lstm_state=window)")
+        return net
+    gaps = streaming_disagreement(net, rows, measured, starts, window, horizon, feedback, free_run_steps)
+    described = ", ".join(f"{mode.replace('_', '-')} {100 * gap:.2g} %" for mode, gap in gaps.items())
+    agrees = max(gaps.values()) <= STREAMING_TOLERANCE
+    if lstm_state == "stream" or agrees:
+        forced = "" if agrees else f", above the {100 * STREAMING_TOLERANCE:g} % tolerance (lstm_state=stream)"
+        notes.append(f"LSTM evaluated streaming, its state carried from row to row (one recurrent step per "
+                     f"prediction): checked on these sorties, its predictions differ from the exact windowed "
+                     f"model's by at most {described} of that model's RMS error{forced}")
+        return StreamingLSTM(net)
+    notes.append(f"LSTM evaluated exactly, every window from a zero state: streaming predictions would differ by "
+                 f"up to {described} of its RMS error (tolerance {100 * STREAMING_TOLERANCE:g} %)")
+    return net
+
+
 def _plans(sortie: HeldOutSortie, window: int, horizon: int, fs_hz: float, cfg: DictConfig) -> dict[str, tuple]:
     """mode -> (starts, steps) for one sortie; steps None means one-step."""
     plans = {"one_step": (window_starts(sortie.segments, window, horizon), None)}
@@ -336,6 +367,12 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     offsets = np.cumsum([0] + [len(s.time_s) for s in sorties])
     rows = torch.cat([s.rows for s in sorties])
     plans = [_plans(s, window, horizon, fs_hz, cfg) for s in sorties]
+    if isinstance(module.model, LSTMNet) and window > 1:
+        one_step_starts = np.concatenate([plan["one_step"][0] + offset for plan, offset in zip(plans, offsets)])
+        longest = max([round(float(h) * fs_hz) for h in cfg.free_run.horizons_s] if horizon == 1 else [0])
+        predictors["network"] = _lstm_network(module.model, str(cfg.lstm_state), rows,
+                                              np.concatenate([s.measured for s in sorties]), one_step_starts, window,
+                                              horizon, feedback, longest, notes)
     metric_rows, horizon_rows, traces = [], [], {}
     for mode in plans[0]:
         starts = np.concatenate([plan[mode][0] + offset for plan, offset in zip(plans, offsets)])

@@ -129,10 +129,62 @@ class LSTMPipeline:
         return self.net.head(top)
 
 
+class StreamingLSTM(nn.Module):
+    """An :class:`~flexid.models.LSTMNet` evaluated with its state carried from row to row,
+    instead of re-run from a zero state over each window: one recurrent step per prediction
+    rather than ``window``. Each run of predictions starts with one window from zero, exactly as
+    trained; later predictions also remember rows older than the window. Wherever the trained
+    network has forgotten those (its forget gates decay the state over the window) it is the
+    same model, and :func:`streaming_disagreement` measures that on the data before
+    ``flexid-evaluate`` uses it."""
+
+    def __init__(self, net: LSTMNet):
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class StreamingStepper:
+    """Free-run of a :class:`StreamingLSTM`: the measured window from zero, then one step per row."""
+
+    def __init__(self, net: LSTMNet):
+        self.net = net
+
+    def start(self, windows: torch.Tensor) -> None:
+        shape = (self.net.num_layers, windows.shape[0], self.net.hidden_size)
+        state = (windows.new_zeros(shape), windows.new_zeros(shape))
+        for k in range(windows.shape[1]):
+            state = self.net.step(windows[:, k], state)
+        self.h, self.c = state
+
+    def push(self, row: torch.Tensor) -> None:
+        self.h, self.c = self.net.step(row, (self.h, self.c))
+
+    def predict(self) -> torch.Tensor:
+        return self.net.head(self.h[-1])
+
+
 def stepper_for(predictor: nn.Module, window: int):
+    if isinstance(predictor, StreamingLSTM):
+        return StreamingStepper(predictor.net)
     if isinstance(predictor, LSTMNet) and window > 1:
         return LSTMPipeline(predictor, window)
     return WindowStepper(predictor)
+
+
+def _streaming_one_step(net: LSTMNet, rows: torch.Tensor, starts: np.ndarray, window: int) -> torch.Tensor:
+    """Normalised predictions of every window, the state carried along each run of consecutive
+    starts (one pass of the recurrence over the run's rows, in torch's own loop)."""
+    starts = np.asarray(starts, dtype=np.int64)
+    out = [torch.zeros(0, net.head.out_features)]
+    for run in np.split(starts, np.flatnonzero(np.diff(starts) != 1) + 1):
+        if len(run):
+            hidden = net.lstm(rows[run[0]:run[-1] + window][None])
+            hidden = hidden[0] if isinstance(hidden, tuple) else hidden  # nn.LSTM: (output, (h, c))
+            out.append(net.head(hidden[0, window - 1:]))
+    return torch.cat(out)
 
 
 def _windows(rows: torch.Tensor, starts: torch.Tensor, window: int) -> torch.Tensor:
@@ -144,6 +196,10 @@ def one_step(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, windo
              batch_size: int = 4096) -> np.ndarray:
     """Measured windows → the predicted outputs at each window's target row (``horizon`` rows
     past its last row, as the run was trained): ``(len(starts), n_outputs)``."""
+    if isinstance(predictor, StreamingLSTM):
+        y = _streaming_one_step(predictor.net, rows, starts, window)
+        last = rows[torch.as_tensor(np.asarray(starts), dtype=torch.long) + window - 1]
+        return feedback.outputs(feedback.absolute(last, y)).numpy()
     starts = torch.as_tensor(np.asarray(starts), dtype=torch.long)
     out = [torch.zeros(0, len(feedback.wrapping))]
     for chunk in starts.split(batch_size):
@@ -183,3 +239,42 @@ def free_run(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, steps
     ended = torch.arange(n_steps)[None, :] >= torch.as_tensor(steps)[:, None]
     out[ended] = float("nan")
     return out.numpy()
+
+
+@torch.no_grad()
+def streaming_disagreement(net: LSTMNet, rows: torch.Tensor, measured: np.ndarray, one_step_starts: np.ndarray,
+                           window: int, horizon: int, feedback: Feedback, free_run_steps: int, samples: int = 2000,
+                           trajectories: int = 8) -> dict[str, float]:
+    """How far :class:`StreamingLSTM` is from the exact windowed model, per mode: the largest
+    difference between their predictions as a fraction of the exact model's own RMS error (per
+    output, heading wrapped; the worst output). Checked on the first ``samples`` one-step
+    predictions of the longest run of consecutive starts (after its first window the state
+    carries history beyond the window) and on ``trajectories`` free-run trajectories of
+    ``free_run_steps``, started evenly and each inside one run. ``measured``: the physical
+    outputs of every row of ``rows``. A fraction f bounds how far streaming can move any RMSE of
+    these samples: by at most f of itself."""
+    wraps = np.asarray(feedback.wrapping, dtype=bool)
+
+    def wrapped(difference: np.ndarray) -> np.ndarray:
+        difference = np.array(difference)
+        difference[..., wraps] = (difference[..., wraps] + 180.0) % 360.0 - 180.0
+        return difference
+
+    def worst(exact: np.ndarray, streamed: np.ndarray, truth: np.ndarray) -> float:
+        gap = np.abs(wrapped(streamed - exact)).reshape(-1, exact.shape[-1])
+        error = np.sqrt(np.nanmean(wrapped(exact - truth).reshape(-1, exact.shape[-1]) ** 2, axis=0))
+        return float(np.nanmax(np.nanmax(gap, axis=0) / np.maximum(error, 1e-12)))
+
+    starts = np.asarray(one_step_starts, dtype=np.int64)
+    runs = [r for r in np.split(starts, np.flatnonzero(np.diff(starts) != 1) + 1) if len(r)]
+    run = max(runs, key=len)[:samples]
+    streaming = StreamingLSTM(net)
+    result = {"one_step": worst(one_step(net, rows, run, window, feedback),
+                                one_step(streaming, rows, run, window, feedback), measured[run + window - 1 + horizon])}
+    fits = np.concatenate([r[r <= r[-1] + 1 - free_run_steps] for r in runs])
+    if free_run_steps > 0 and len(fits):
+        picked = fits[np.linspace(0, len(fits) - 1, min(trajectories, len(fits))).round().astype(np.int64)]
+        truth = measured[picked[:, None] + window + np.arange(free_run_steps)[None, :]]
+        result["free_run"] = worst(free_run(net, rows, picked, free_run_steps, window, feedback),
+                                   free_run(streaming, rows, picked, free_run_steps, window, feedback), truth)
+    return result
