@@ -4,7 +4,7 @@
 
 - ``<id>.coefficients.mcap``: the derived channels (``conf/channels/coefficients.yaml``) as a
   sortie file, with the source's metadata and the assumptions taken (``derived.equation_error``),
-  readable by ``flexid-data inspect`` and :func:`flexid.sortie_file.read_sortie`;
+  readable by ``flexid-data inspect --channels coefficients`` and :func:`flexid.sortie_file.read_sortie`;
 - ``<id>.coefficients.png``: the coefficients against time, maneuvers shaded;
 - ``<id>.least_squares.md``: the sortie's own least-squares derivatives over its maneuvers.
 
