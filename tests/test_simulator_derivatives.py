@@ -135,7 +135,7 @@ def test_flexible_truths_are_plausible(truths):
 def test_table_layout(aircraft, truths):
     _, structure, flexible, _ = aircraft
     speeds = [16.0, 20.0]
-    table = derivative_table(flexible, structure, ALTITUDE, np.array(speeds))
+    table = derivative_table(flexible, structure, [solve_trim(v, ALTITUDE, flexible, structure) for v in speeds])
     json.dumps(table)
     assert set(table) == {"airspeed_mps", "about", "quasi_static", "frozen"}
     assert table["airspeed_mps"] == speeds and isinstance(table["about"], str)

@@ -47,6 +47,7 @@ from torch.utils.data import DataLoader, Dataset
 from torch.utils.data.distributed import DistributedSampler
 from typing_extensions import override
 
+from flexid.aero.coefficients import coefficient_sortie, derived_channel_names
 from flexid.channels import ChannelSet, load_channel_set
 from flexid.atomic import write_atomic
 from flexid.errors import ConfigError, MissingChannelsError
@@ -72,8 +73,6 @@ def read_derived(path: Path, channels: ChannelSet, derive: str | None, savgol_wi
             return read_sortie(path, channel_set=channels)
         except MissingChannelsError as error:
             raise ConfigError(f"sortie '{name}' cannot feed channel set '{channels.name}': {error}") from error
-    from flexid.aero.coefficients import coefficient_sortie, derived_channel_names
-
     derived_names = derived_channel_names()
     logged = [n for n in channels.required if n not in derived_names]
     sortie = read_sortie(path)

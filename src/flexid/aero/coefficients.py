@@ -43,11 +43,7 @@ from scipy import signal
 from flexid.errors import SortieFileError
 from flexid.sortie import Sortie
 
-GRAVITY_MPS2 = 9.80665
-FORCE_COEFFICIENTS = ("CX", "CY", "CZ", "CL", "CD")
-MOMENT_COEFFICIENTS = ("Cl", "Cm", "Cn")
-COEFFICIENTS = FORCE_COEFFICIENTS + MOMENT_COEFFICIENTS
-NEEDS_THRUST = ("CX", "CD")
+COEFFICIENTS = ("CX", "CY", "CZ", "CL", "CD", "Cl", "Cm", "Cn")
 # The motion and control variables a coefficient depends on (radians, non-dimensional rates).
 VARIABLES = ("alpha_rad", "beta_rad", "phat", "qhat", "rhat", "elevator_rad", "aileron_rad", "rudder_rad",
              "throttle_pct", "airspeed_mps")
@@ -190,6 +186,14 @@ def savgol_window(window_s: float, fs_hz: float) -> int:
     return n if n % 2 else n + 1
 
 
+def gather_ranges(ranges) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """Row ranges ``(start, stop)`` → the rows they hold, in order, and the same ranges as
+    positions in that gathered array (back to back)."""
+    rows = np.concatenate([np.arange(a, b) for a, b in ranges])
+    stops = np.cumsum([b - a for a, b in ranges])
+    return rows, [(int(stop - (b - a)), int(stop)) for stop, (a, b) in zip(stops, ranges)]
+
+
 @dataclass
 class Coefficients:
     """One sortie's derived channels: :data:`VARIABLES` and :data:`COEFFICIENTS` (and the angular
@@ -216,24 +220,29 @@ def equation_error(sortie: Sortie, savgol_window_s: float = 0.11, source: str | 
     if not keep:
         raise SortieFileError(where, f"no continuous segment is as long as the {n_window}-sample Savitzky–Golay "
                                      f"window ({savgol_window_s} s)")
-    rows = np.concatenate([np.arange(a, b) for a, b in keep])
+    rows, segments = gather_ranges(keep)
     frame = sortie.frame.iloc[rows]
     logged = frame[list(RAW_CHANNELS)].to_numpy(dtype=np.float64)
     smooth = np.empty_like(logged)
     rate_dots = np.empty((len(logged), 3))
+    thrust = np.full(len(frame), np.nan)
     rate_columns = [RAW_CHANNELS.index(c) for c in ("p_dps", "q_dps", "r_dps")]
+    airspeed_column = RAW_CHANNELS.index("airspeed_mps")
+    throttle = logged[:, RAW_CHANNELS.index("throttle_pct")]
     offset = 0
-    for a, b in keep:  # per segment: no smoothing or derivative spans a logging gap
+    for a, b in keep:  # per segment: no smoothing, derivative or thrust lag spans a logging gap
         part = slice(offset, offset + b - a)
         # Every signal goes through the same zero-lag smoother, so they stay aligned in time and
         # the regressors' noise (errors in variables, which biases slopes towards zero) drops.
         smooth[part] = signal.savgol_filter(logged[part], n_window, 2, axis=0)
         rate_dots[part] = np.deg2rad(signal.savgol_filter(logged[part][:, rate_columns], n_window, 2, deriv=1,
                                                           delta=1.0 / fs, axis=0))
+        if airframe.thrust is not None:
+            thrust[part] = airframe.thrust.thrust_n(throttle[part], np.maximum(smooth[part, airspeed_column], 1.0), fs)
         offset += b - a
     col = {c: smooth[:, i] for i, c in enumerate(RAW_CHANNELS)}
     # the throttle is a logged command (exact steps): smoothing it would only blur them
-    col["throttle_pct"] = logged[:, RAW_CHANNELS.index("throttle_pct")]
+    col["throttle_pct"] = throttle
     rates = np.deg2rad(np.stack([col["p_dps"], col["q_dps"], col["r_dps"]], axis=1))
     p, q, r = rates.T
     p_dot, q_dot, r_dot = rate_dots.T
@@ -253,14 +262,6 @@ def equation_error(sortie: Sortie, savgol_window_s: float = 0.11, source: str | 
     arm = airframe.imu_position_m
     f_cg = f_imu - np.cross(rate_dots, arm) - np.cross(rates, np.cross(rates, arm))
     m = airframe.mass_kg
-    thrust = np.full(len(frame), np.nan)
-    if airframe.thrust is not None:
-        offset = 0
-        for a, b in keep:  # the lag restarts at every segment
-            n = b - a
-            thrust[offset:offset + n] = airframe.thrust.thrust_n(col["throttle_pct"][offset:offset + n],
-                                                                 airspeed[offset:offset + n], fs)
-            offset += n
     cx = (m * f_cg[:, 0] - thrust) / qbar_s
     cy = m * f_cg[:, 1] / qbar_s
     cz = m * f_cg[:, 2] / qbar_s
@@ -289,9 +290,6 @@ def equation_error(sortie: Sortie, savgol_window_s: float = 0.11, source: str | 
         "Cl": roll / (qbar_s * b), "Cm": pitch / (qbar_s * c), "Cn": yaw / (qbar_s * b),
     }
     out = pd.DataFrame(derived, index=frame.index)
-    lengths = np.array([b - a for a, b in keep])
-    stops = np.cumsum(lengths)
-    segments = [(int(s - n), int(s)) for s, n in zip(stops, lengths)]
     return Coefficients(sortie.id, out, segments, airframe.assumptions, n_window, savgol_cutoff_hz(n_window, fs))
 
 
@@ -303,11 +301,9 @@ def derived_channel_names() -> tuple[str, ...]:
 def coefficient_sortie(sortie: Sortie, savgol_window_s: float = 0.11, keep_channels=(),
                        source: str | None = None) -> Sortie:
     """The sortie as derived channels (plus ``keep_channels`` of the logged ones, e.g. the wing
-    strains), segments kept: what ``task=coefficients`` trains on."""
+    strains, which the caller has checked are there), segments kept: what ``task=coefficients``
+    trains on."""
     result = equation_error(sortie, savgol_window_s, source)
-    missing = [c for c in keep_channels if c not in sortie.frame.columns]
-    if missing:
-        raise SortieFileError(source or f"sortie '{sortie.id}'", f"channels {missing} are not in the sortie")
     frame = result.frame
     if keep_channels:
         logged = sortie.frame.loc[frame.index, list(keep_channels)]

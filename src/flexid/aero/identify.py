@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from flexid.aero.coefficients import derived_channel_names
+from flexid.aero.coefficients import derived_channel_names, gather_ranges
 from flexid.aero.derivatives import REPORTED, DerivativeTable, PhysicalMap, derivative_table, network_derivatives, truth_at
 from flexid.aero.regression import MODEL_STRUCTURE, Fit, least_squares
 from flexid.channels import ChannelSet
@@ -73,11 +73,9 @@ def select_samples(derived: list[Sortie], maneuvers=None) -> Samples:
             what = f"maneuvers {list(maneuvers)}" if maneuvers else "maneuvers"
             raise ConfigError(f"sortie '{sortie.id}' has no samples in its {what} "
                               f"(its metadata lists {sorted({e['name'] for e in events or []})})")
-        rows = np.concatenate([np.arange(a, b) for a, b in local])
+        rows, packed = gather_ranges(local)
         frames.append(sortie.frame.iloc[rows])
-        lengths = [b - a for a, b in local]
-        starts = offset + np.concatenate([[0], np.cumsum(lengths)[:-1]])
-        pieces += [(int(s), int(s + n)) for s, n in zip(starts, lengths)]
+        pieces += [(offset + a, offset + b) for a, b in packed]
         offset += len(rows)
         airspeeds.append(frames[-1]["airspeed_mps"].to_numpy())
         tables.append((sortie.metadata.get("simulator") or {}).get("stability_derivatives"))

@@ -88,8 +88,8 @@ def least_squares(y: np.ndarray, regressors: np.ndarray, names, pieces, coeffici
     information_inverse = np.linalg.pinv(Xs.T @ Xs)
     theta = information_inverse @ (Xs.T @ y)
     residual = y - Xs @ theta
-    dof = n - k
-    s2 = float(residual @ residual) / dof
+    rss = float(residual @ residual)
+    s2 = rss / (n - k)
     white = s2 * information_inverse
     # Coloured residuals: M = Σ_τ R(τ) Σₖ xₖ xₖ₊τᵀ over both signs of τ.
     max_lag = min(int(MAX_LAG_S * fs_hz), max(b - a for a, b in pieces) - 1)
@@ -102,7 +102,6 @@ def least_squares(y: np.ndarray, regressors: np.ndarray, names, pieces, coeffici
         middle += r * (c + c.T)
     coloured = information_inverse @ middle @ information_inverse
     total = float(np.sum((y - y.mean()) ** 2))
-    rss = float(residual @ residual)
     drop = np.zeros(k)
     for j in range(1, k):  # refit without each regressor in turn
         others = np.delete(Xs, j, axis=1)
@@ -121,12 +120,3 @@ def least_squares(y: np.ndarray, regressors: np.ndarray, names, pieces, coeffici
         n=n,
     )
 
-
-def fit_all(frame, pieces, fs_hz: float, coefficients) -> dict[str, Fit]:
-    """:func:`least_squares` for each coefficient (a column of ``frame``) on its model structure."""
-    fits = {}
-    for coefficient in coefficients:
-        names = MODEL_STRUCTURE[coefficient]
-        fits[coefficient] = least_squares(frame[coefficient].to_numpy(), frame[list(names)].to_numpy(), names,
-                                          pieces, coefficient, fs_hz)
-    return fits

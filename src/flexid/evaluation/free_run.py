@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from flexid.evaluation.metrics import errors
 from flexid.models import LSTMNet
 from flexid.normalization import Normalizer
 from flexid.training import decode_outputs
@@ -177,14 +178,18 @@ def stepper_for(predictor: nn.Module, window: int):
 def _streaming_one_step(net: LSTMNet, rows: torch.Tensor, starts: np.ndarray, window: int) -> torch.Tensor:
     """Normalised predictions of every window, the state carried along each run of consecutive
     starts (one pass of the recurrence over the run's rows, in torch's own loop)."""
-    starts = np.asarray(starts, dtype=np.int64)
     out = [torch.zeros(0, net.head.out_features)]
-    for run in np.split(starts, np.flatnonzero(np.diff(starts) != 1) + 1):
-        if len(run):
-            hidden = net.lstm(rows[run[0]:run[-1] + window][None])
-            hidden = hidden[0] if isinstance(hidden, tuple) else hidden  # nn.LSTM: (output, (h, c))
-            out.append(net.head(hidden[0, window - 1:]))
+    for run in _runs(starts):
+        hidden = net.lstm(rows[run[0]:run[-1] + window][None])
+        hidden = hidden[0] if isinstance(hidden, tuple) else hidden  # nn.LSTM: (output, (h, c))
+        out.append(net.head(hidden[0, window - 1:]))
     return torch.cat(out)
+
+
+def _runs(starts) -> list[np.ndarray]:
+    """Window starts split into runs of consecutive rows (one per segment of one-step starts)."""
+    starts = np.asarray(starts, dtype=np.int64)
+    return [run for run in np.split(starts, np.flatnonzero(np.diff(starts) != 1) + 1) if len(run)]
 
 
 def _windows(rows: torch.Tensor, starts: torch.Tensor, window: int) -> torch.Tensor:
@@ -253,20 +258,13 @@ def streaming_disagreement(net: LSTMNet, rows: torch.Tensor, measured: np.ndarra
     ``free_run_steps``, started evenly and each inside one run. ``measured``: the physical
     outputs of every row of ``rows``. A fraction f bounds how far streaming can move any RMSE of
     these samples: by at most f of itself."""
-    wraps = np.asarray(feedback.wrapping, dtype=bool)
-
-    def wrapped(difference: np.ndarray) -> np.ndarray:
-        difference = np.array(difference)
-        difference[..., wraps] = (difference[..., wraps] + 180.0) % 360.0 - 180.0
-        return difference
-
     def worst(exact: np.ndarray, streamed: np.ndarray, truth: np.ndarray) -> float:
-        gap = np.abs(wrapped(streamed - exact)).reshape(-1, exact.shape[-1])
-        error = np.sqrt(np.nanmean(wrapped(exact - truth).reshape(-1, exact.shape[-1]) ** 2, axis=0))
+        exact, streamed, truth = (a.reshape(-1, a.shape[-1]) for a in (exact, streamed, truth))
+        gap = np.abs(errors(exact, streamed, feedback.wrapping))
+        error = np.sqrt(np.nanmean(errors(truth, exact, feedback.wrapping) ** 2, axis=0))
         return float(np.nanmax(np.nanmax(gap, axis=0) / np.maximum(error, 1e-12)))
 
-    starts = np.asarray(one_step_starts, dtype=np.int64)
-    runs = [r for r in np.split(starts, np.flatnonzero(np.diff(starts) != 1) + 1) if len(r)]
+    runs = _runs(one_step_starts)
     run = max(runs, key=len)[:samples]
     streaming = StreamingLSTM(net)
     result = {"one_step": worst(one_step(net, rows, run, window, feedback),

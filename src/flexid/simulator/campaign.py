@@ -34,7 +34,7 @@ from flexid.simulator.dynamics import record_size, run_batch
 from flexid.simulator.maneuvers import MANEUVERS, FlightPlan, TrimTable, build_schedule
 from flexid.simulator.sensors import CHANNELS, NoiseModel, add_noise, ideal_channels
 from flexid.simulator.structure import DEFAULT_MODES, ModeSpec, Structure, build_structure
-from flexid.simulator.trim import solve_trim
+from flexid.simulator.trim import Trim, solve_trim
 from flexid.simulator.turbulence import TURBULENCE_LEVELS_W20_MPS, low_altitude_scales
 from flexid.sortie import Sortie
 
@@ -103,6 +103,7 @@ class PreparedSortie:
     aircraft: Aircraft
     structure: Structure
     params: np.ndarray
+    level_trims: list[Trim]  # at TRIM_SPEEDS_MPS: the schedule's trim table and the truth's linearisation points
     trims: TrimTable
     schedule: np.ndarray
     events: list
@@ -112,8 +113,7 @@ class PreparedSortie:
     sensor_seed: np.random.SeedSequence
 
 
-def trim_table(params, structure, altitude_m: float) -> TrimTable:
-    trims = [solve_trim(v, altitude_m, params, structure) for v in TRIM_SPEEDS_MPS]
+def trim_table(trims: list[Trim]) -> TrimTable:
     return TrimTable(
         airspeed_mps=TRIM_SPEEDS_MPS.copy(),
         elevator_rad=np.array([t.elevator_rad for t in trims]),
@@ -128,13 +128,14 @@ def prepare(spec: SortieSpec, settings: SimulatorSettings) -> PreparedSortie:
     aircraft = spec.aircraft()
     structure = build_structure(aircraft, settings.modes, settings.n_strips_per_half)
     params = pack_parameters(aircraft, structure.flap_lift_per_rad, flexible=spec.flexible)
-    trims = trim_table(params, structure, spec.altitude_m)
+    level_trims = [solve_trim(v, spec.altitude_m, params, structure) for v in TRIM_SPEEDS_MPS]
+    trims = trim_table(level_trims)
     plan = FlightPlan(duration_s=spec.duration_s, airspeed_mps=spec.airspeed_mps, altitude_m=spec.altitude_m,
                       heading_rad=np.deg2rad(spec.heading_deg), maneuvers=tuple(spec.maneuvers))
     schedule, events = build_schedule(plan, settings.fs_hz, trims, np.random.default_rng(seeds[0]))
     trim = solve_trim(spec.airspeed_mps, spec.altitude_m, params, structure, heading_rad=np.deg2rad(spec.heading_deg))
     noise = np.random.default_rng(seeds[1]).standard_normal((len(schedule) * settings.substeps, 4))
-    return PreparedSortie(spec, aircraft, structure, params, trims, schedule, events, trim.state,
+    return PreparedSortie(spec, aircraft, structure, params, level_trims, trims, schedule, events, trim.state,
                           ap.initial_memory(trim.elevator_rad, trim.throttle), noise, seeds[2])
 
 
@@ -236,7 +237,7 @@ def to_sortie(p: PreparedSortie, record: np.ndarray, settings: SimulatorSettings
             "sensor_errors": settings.noise.metadata(),
             "autopilot_gains": asdict(settings.autopilot),
             # the truth for identified derivatives, for this sortie's own aircraft (~30 ms)
-            "stability_derivatives": derivative_table(p.params, p.structure, spec.altitude_m, TRIM_SPEEDS_MPS),
+            "stability_derivatives": derivative_table(p.params, p.structure, p.level_trims),
         },
     }
     attachments = {"sensor_positions.json": json.dumps(p.structure.sensor_positions(), indent=1).encode()}

@@ -150,13 +150,11 @@ def stability_derivatives(params: np.ndarray, structure: Structure, airspeed_mps
     return _derivatives_about(trim, params, structure, elastic)
 
 
-def derivative_table(params: np.ndarray, structure: Structure, altitude_m: float, airspeeds_mps) -> dict:
-    """Both truths at each airspeed, JSON-compatible, 6 significant digits."""
-    speeds = [float(v) for v in airspeeds_mps]
-    table = {"airspeed_mps": speeds, "about": ABOUT}
+def derivative_table(params: np.ndarray, structure: Structure, trims: list[Trim]) -> dict:
+    """Both truths about each level trim (:func:`trim.solve_trim`), JSON-compatible, 6 significant digits."""
+    table = {"airspeed_mps": [float(t.airspeed_mps) for t in trims], "about": ABOUT}
     per_speed = {variant: [] for variant in ELASTIC_VARIANTS}
-    for v in speeds:
-        trim = solve_trim(v, altitude_m, params, structure)
+    for trim in trims:
         for variant in ELASTIC_VARIANTS:
             per_speed[variant].append(_derivatives_about(trim, params, structure, variant))
     for variant, rows in per_speed.items():
