@@ -23,10 +23,10 @@ import pandas as pd
 import torch
 import yaml
 
-from flexid.channels import load_channel_set
-from flexid.datamodule import SortieDataModule
-from flexid.sortie import Sortie
-from flexid.sortie_file import write_sortie
+from flexid.data.channels import load_channel_set
+from flexid.data.datamodule import SortieDataModule
+from flexid.data.sortie import Sortie
+from flexid.data.sortie_file import write_sortie
 
 
 def write_campaign(folder: Path, minutes: float, fs_hz: float = 100.0) -> None:

@@ -18,12 +18,13 @@ import time
 import numpy as np
 import torch
 
-from flexid.channels import load_channel_set
+from flexid.data.channels import load_channel_set
+from flexid.data.normalization import Normalizer
+from flexid.data.windows import window_starts
 from flexid.evaluation.free_run import Feedback, StreamingLSTM, free_run, one_step
 from flexid.evaluation.predictors import LinearARX, Persistence
-from flexid.models import FFNN, LSTMNet
-from flexid.normalization import Normalizer
-from flexid.windows import window_starts
+from flexid.models.ffnn import FFNN
+from flexid.models.lstm import LSTMNet
 
 FS_HZ = 100.0
 

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from flexid.levenberg_marquardt import LMSettings, fit_levenberg_marquardt
+from flexid.training.levenberg_marquardt import LMSettings, fit_levenberg_marquardt
 
 LAGS = 5
 TRAIN, HELD_OUT = 2000, 1000

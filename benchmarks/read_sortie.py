@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from flexid.channels import load_channel_set
-from flexid.sortie import Sortie
-from flexid.sortie_file import read_sortie, write_sortie
+from flexid.data.channels import load_channel_set
+from flexid.data.sortie import Sortie
+from flexid.data.sortie_file import read_sortie, write_sortie
 
 
 def synthetic_sortie(minutes: float, fs_hz: float = 100.0, seed: int = 0) -> Sortie:

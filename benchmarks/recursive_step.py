@@ -1,4 +1,4 @@
-"""Per-step cost of the online learners in flexid.recursive against the 10 ms sample period.
+"""Per-step cost of the online learners in flexid.online.recursive against the 10 ms sample period.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/recursive_step.py [--samples 3000] [--noise 0.05]
 
@@ -19,8 +19,8 @@ import argparse
 
 import numpy as np
 
-from flexid.multinet import MultiNetwork
-from flexid.recursive import (EMRAN, MRAN, ConstantTraceRLS, RecursiveMLP, RecursiveRBF,
+from flexid.online.multinet import MultiNetwork
+from flexid.online.recursive import (EMRAN, MRAN, ConstantTraceRLS, RecursiveMLP, RecursiveRBF,
                               online_metrics, run_online)
 
 SAMPLE_PERIOD_MS = 10.0

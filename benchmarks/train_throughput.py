@@ -36,20 +36,20 @@ import yaml
 
 from omegaconf import OmegaConf
 
-from flexid.channels import load_channel_set
 from flexid.config import compose
-from flexid.datamodule import SortieDataModule
-from flexid.sortie import Sortie
-from flexid.sortie_file import write_sortie
-from flexid.train import build_module
+from flexid.data.channels import load_channel_set
+from flexid.data.datamodule import SortieDataModule
+from flexid.data.sortie import Sortie
+from flexid.data.sortie_file import write_sortie
+from flexid.training.run import build_module
 
 FS_HZ = 100.0
 # (label, model config, window, timed batches at batch 256: fewer for the slow LSTMs)
 NETWORKS = [
-    ("FFNN 75-150, window 1", {"_target_": "flexid.models.FFNN", "_partial_": True, "hidden_sizes": [75, 150]}, 1, 200),
-    ("LSTM 2x200 tanh, window 50", {"_target_": "flexid.models.LSTMNet", "_partial_": True, "hidden_size": 200,
+    ("FFNN 75-150, window 1", {"_target_": "flexid.models.ffnn.FFNN", "_partial_": True, "hidden_sizes": [75, 150]}, 1, 200),
+    ("LSTM 2x200 tanh, window 50", {"_target_": "flexid.models.lstm.LSTMNet", "_partial_": True, "hidden_size": 200,
                                     "num_layers": 2, "activation": "tanh"}, 50, 8),
-    ("LSTM 2x200 linear (paper), window 50", {"_target_": "flexid.models.LSTMNet", "_partial_": True,
+    ("LSTM 2x200 linear (paper), window 50", {"_target_": "flexid.models.lstm.LSTMNet", "_partial_": True,
                                               "hidden_size": 200, "num_layers": 2, "activation": "linear"}, 50, 4),
 ]
 

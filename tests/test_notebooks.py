@@ -12,7 +12,7 @@ from nbclient import NotebookClient
 
 from tests.helpers.campaign import train_tiny_run, write_tiny_campaign
 
-pytestmark = pytest.mark.filterwarnings("ignore::flexid.sortie.SortieWarning")
+pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning")
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 

@@ -1,7 +1,7 @@
 # A campaign folder written by flexid-simulate (or flexid-data import): <sortie_id>.mcap files and
 # manifest.yaml. Splits are by sortie; null takes the manifest's split. Network sizes are not set
 # here: the model is built from the data module's sizes().
-_target_: flexid.datamodule.SortieDataModule
+_target_: flexid.data.datamodule.SortieDataModule
 data_dir: data/eolo_sim
 channels: ${channels}        # the channel set group (conf/channels/*.yaml)
 train_sorties: null
@@ -18,6 +18,5 @@ memory_map: false            # true: cache per-sortie arrays as .npy and memory-
 cache_dir: null              # null: <data_dir>/.flexid-cache
 prefilter: null              # moving_average: causal per-segment smoothing before windowing (NARX study)
 prefilter_window: 5          # rows the moving average spans
-derive: null                 # coefficients: train on equation-error coefficients (task=coefficients)
-savgol_window_s: 0.11        # with derive: the angular accelerations' Savitzky-Golay window
+derive: null                 # a derivation's _target_: train on derived channels (task=coefficients sets one)
 seed: ${seed}                 # the run's seed: a seed sweep also reshuffles

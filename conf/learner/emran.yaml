@@ -2,4 +2,4 @@
 defaults:
   - mran
   - _self_
-_target_: flexid.recursive.EMRAN
+_target_: flexid.online.recursive.EMRAN

@@ -1,7 +1,7 @@
 # Minimal resource allocating network (Lu, Sundararajan & Saratchandran 1997): grows a unit on a
 # novel input with a large error, otherwise an EKF update of every parameter; prunes units
 # whose contribution stays negligible. Thresholds in standard deviations of the normalised data.
-_target_: flexid.recursive.MRAN
+_target_: flexid.online.recursive.MRAN
 _partial_: true
 e1: 0.3
 e2: 0.2

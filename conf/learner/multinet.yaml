@@ -3,7 +3,7 @@
 # learning during it on its last few samples; at every sample each output takes the network
 # with the smaller error factor (criterion 1: instantaneous error; criterion 2: w1 MSE + w2
 # instantaneous). Errors and thresholds are on the normalised targets.
-_target_: flexid.multinet.MultiNetwork
+_target_: flexid.online.multinet.MultiNetwork
 _partial_: true
 offline:
   hidden: 12             # tanh units (study: 12)

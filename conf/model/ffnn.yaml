@@ -3,7 +3,7 @@
 # current sample only; `data.delays=k` feeds k past samples too (a tapped delay line).
 # Sizes (inputs, outputs) come from the data module.
 model:
-  _target_: flexid.models.FFNN
+  _target_: flexid.models.ffnn.FFNN
   _partial_: true
   hidden_sizes: [75, 150]
   negative_slope: 0.01

@@ -6,7 +6,7 @@
 # data.horizon. The window must hold max(ny, nu) rows: change data.window with the lags.
 #   flexid-train model=narx model.output_lags=4 model.input_lags=4 data.window=4
 model:
-  _target_: flexid.models.NARX
+  _target_: flexid.models.narx.NARX
   _partial_: true
   output_lags: 2
   input_lags: 2

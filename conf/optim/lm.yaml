@@ -8,7 +8,7 @@
 # best checkpoint work as with Adam. An iteration costs batch x targets x parameters^2 flops.
 optim:
   levenberg_marquardt:
-    _target_: flexid.levenberg_marquardt.LMSettings
+    _target_: flexid.training.levenberg_marquardt.LMSettings
     max_iterations: 5          # LM iterations per epoch (its one batch)
     error_goal: 0.0            # stop a batch's iterations at this normalised MSE
     mu: 0.01                   # initial damping (both studies)

@@ -11,7 +11,8 @@ defaults:
 task_name: coefficients
 
 data:
-  derive: coefficients
+  derive:                 # the data stage's derived-channel hook, provided by flexid.aero
+    _target_: flexid.aero.coefficients.CoefficientDerivation
+    savgol_window_s: 0.11   # Savitzky-Golay window of the angular accelerations (zero lag, ~10 Hz)
   window: 1
   horizon: 0
-  savgol_window_s: 0.11   # Savitzky-Golay window of the angular accelerations (zero lag, ~10 Hz)

@@ -42,7 +42,7 @@ TINY_SPLIT = {"train": ["tr1", "tr2"], "validation": ["va1"], "test": ["te1", "t
 
 
 def write_tiny_campaign(folder: Path) -> Path:
-    from flexid.channels import load_channel_set
+    from flexid.data.channels import load_channel_set
 
     channels = load_channel_set("eolo")
     frames = {i: random_walk_frame(channels.channel_names, **spec) for i, spec in TINY_LAYOUT.items()}

@@ -6,8 +6,8 @@ import pytest
 import yaml
 
 from flexid.config import compose
+from flexid.data.sortie import SortieWarning
 from flexid.errors import ConfigError
-from flexid.sortie import SortieWarning
 from flexid.simulator.campaign import campaign_fingerprint, check_output_dir, generate_campaign, plan_campaign
 from omegaconf import OmegaConf
 
@@ -61,7 +61,7 @@ def test_refuses_to_overwrite_a_different_campaign(tmp_path):
 
 
 def test_small_campaign_round_trip(tmp_path):
-    from flexid.sortie_file import read_sortie
+    from flexid.data.sortie_file import read_sortie
 
     cfg = _config([f"out_dir={tmp_path}", "campaign.n_sorties=2", "campaign.duration_s=30",
                    "campaign.dropouts.sorties=[1]"])

@@ -70,8 +70,8 @@ def test_heading_is_wrapped(short_sortie):
 
 def test_heading_crosses_180_in_a_campaign_sortie():
     # two racetrack turns sweep every heading
-    from flexid.simulator.maneuvers import FlightPlan, TrimTable, build_schedule
     from flexid.simulator import autopilot as ap
+    from flexid.simulator.maneuvers import FlightPlan, TrimTable, build_schedule
 
     trims = TrimTable(np.array([10.0, 30.0]), np.zeros(2), np.full(2, 0.4), np.zeros(2))
     plan = FlightPlan(duration_s=400.0, airspeed_mps=20.0, altitude_m=100.0, heading_rad=0.3, maneuvers=("elevator_doublet",))

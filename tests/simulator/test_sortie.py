@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from flexid.channels import load_channel_set
+from flexid.data.channels import load_channel_set
 from flexid.simulator.campaign import SimulatorSettings, SortieSpec, simulate_sorties
 
 

@@ -40,8 +40,8 @@ import numpy as np
 import pandas as pd
 from scipy import signal
 
-from flexid.errors import SortieFileError
-from flexid.sortie import Sortie
+from flexid.data.sortie import Sortie
+from flexid.errors import ConfigError, SortieFileError
 
 COEFFICIENTS = ("CX", "CY", "CZ", "CL", "CD", "Cl", "Cm", "Cn")
 # The motion and control variables a coefficient depends on (radians, non-dimensional rates).
@@ -314,3 +314,28 @@ def coefficient_sortie(sortie: Sortie, savgol_window_s: float = 0.11, keep_chann
                                               "savgol_cutoff_hz": round(result.savgol_cutoff_hz, 3)}}
     return Sortie(id=sortie.id, metadata=metadata, frame=frame, segments=result.segments,
                   attachments=sortie.attachments)
+
+
+@dataclass(frozen=True)
+class CoefficientDerivation:
+    """``data.derive`` of ``task=coefficients`` (a :class:`flexid.data.derived.Derivation`): each
+    sortie becomes its equation-error coefficients and motion variables, with
+    ``savgol_window_s`` the angular accelerations' Savitzky-Golay window (zero lag)."""
+
+    savgol_window_s: float = 0.11
+
+    def __post_init__(self):
+        if isinstance(self.savgol_window_s, bool) or not isinstance(self.savgol_window_s, (int, float)) \
+                or self.savgol_window_s <= 0:
+            raise ConfigError(f"data.derive.savgol_window_s must be a positive number of seconds, "
+                              f"got {self.savgol_window_s!r}")
+
+    @property
+    def channel_names(self) -> tuple[str, ...]:
+        return derived_channel_names()
+
+    def __call__(self, sortie: Sortie, keep_channels=(), source: str | None = None) -> Sortie:
+        return coefficient_sortie(sortie, float(self.savgol_window_s), keep_channels, source)
+
+    def assumptions(self, derived: Sortie) -> list[str]:
+        return list(derived.metadata["derived"]["equation_error"]["assumptions"])

@@ -16,14 +16,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
+from hydra.utils import instantiate
 
-from flexid.aero.coefficients import derived_channel_names, gather_ranges
+from flexid.aero.coefficients import CoefficientDerivation, derived_channel_names, gather_ranges
 from flexid.aero.derivatives import REPORTED, DerivativeTable, PhysicalMap, derivative_table, network_derivatives, truth_at
 from flexid.aero.regression import MODEL_STRUCTURE, Fit, least_squares
-from flexid.channels import ChannelSet
-from flexid.datamodule import read_derived, read_manifest, sortie_path
+from flexid.data.channels import ChannelSet
+from flexid.data.datamodule import read_manifest, sortie_path
+from flexid.data.derived import read_derived
+from flexid.data.sortie import Sortie
 from flexid.errors import ConfigError
-from flexid.sortie import Sortie
 
 log = logging.getLogger(__name__)
 
@@ -112,21 +114,21 @@ def identify(run, sorties=None, maneuvers=None, delta_fraction: float = 0.05, da
     """The derivative table of one ``task=coefficients`` run, on its held-out sorties (or
     ``sorties``), over their maneuvers (or those named)."""
     from flexid.evaluation.evaluate import resolve_checkpoint, run_data_dir, held_out_sortie_ids
-    from flexid.train import load_checkpoint
+    from flexid.training.run import load_checkpoint
 
     checkpoint, run_dir = resolve_checkpoint(run)
     module = load_checkpoint(checkpoint)
     info = module.hparams["run_info"]
     run_data = info["config"]["data"]
-    if run_data.get("derive") != "coefficients":
+    derive = instantiate(run_data["derive"]) if run_data.get("derive") else None
+    if not isinstance(derive, CoefficientDerivation):
         raise ConfigError(f"run {run_dir} was not trained with task=coefficients (its data.derive is "
                           f"{run_data.get('derive')!r}); flexid-derivatives reads a coefficient network")
     channels = ChannelSet.from_config(info["config"]["channels"])
     folder = Path(data_dir) if data_dir else run_data_dir(info)
     ids = held_out_sortie_ids(sorties, run_data, folder)
     manifest = read_manifest(folder)
-    savgol = float(run_data.get("savgol_window_s", 0.11))
-    derived = [read_derived(sortie_path(folder, i, manifest, "sortie"), channels, "coefficients", savgol, i) for i in ids]
+    derived = [read_derived(sortie_path(folder, i, manifest, "sortie"), channels, derive, i) for i in ids]
     samples = select_samples(derived, maneuvers)
     notes = []
     splits = info.get("splits") or {}

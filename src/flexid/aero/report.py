@@ -4,7 +4,7 @@
 
 - ``<id>.coefficients.mcap``: the derived channels (``conf/channels/coefficients.yaml``) as a
   sortie file, with the source's metadata and the assumptions taken (``derived.equation_error``),
-  readable by ``flexid-data inspect --channels coefficients`` and :func:`flexid.sortie_file.read_sortie`;
+  readable by ``flexid-data inspect --channels coefficients`` and :func:`flexid.data.sortie_file.read_sortie`;
 - ``<id>.coefficients.png``: the coefficients against time, maneuvers shaded;
 - ``<id>.least_squares.md``: the sortie's own least-squares derivatives over its maneuvers.
 
@@ -25,7 +25,7 @@ from matplotlib.figure import Figure
 from flexid.aero.identify import Identification, maneuver_events
 from flexid.aero.regression import Fit, derivative_name
 from flexid.atomic import write_atomic
-from flexid.sortie import Sortie
+from flexid.data.sortie import Sortie
 
 PLOTTED = ("CL", "CD", "CY", "Cl", "Cm", "Cn", "alpha_rad", "beta_rad")
 
@@ -74,7 +74,7 @@ def _write_png(path: Path, fig: Figure) -> Path:
 
 
 def write_coefficients(derived: Sortie, fits: dict[str, Fit], out_dir: Path, channels, draw: bool = True) -> list[Path]:
-    from flexid.sortie_file import write_sortie
+    from flexid.data.sortie_file import write_sortie
 
     out_dir = Path(out_dir)
     frame = derived.frame.dropna(axis=1, how="all")  # CX, CD without a thrust model

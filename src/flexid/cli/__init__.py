@@ -1,4 +1,9 @@
-"""Thin entry points: parse the command line, call the package, report flexid errors plainly."""
+"""Thin entry points, one module per command (``flexid-train`` is :mod:`flexid.cli.train`): parse
+the command line (Hydra or argparse), call the stage that does the work, and report a flexid
+error on one line with exit code 2.
+
+Reads the command line; hands on to the stages' entry functions.
+"""
 from __future__ import annotations
 
 import functools

@@ -35,23 +35,24 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from pathlib import Path
 
-    from flexid.aero.coefficients import COEFFICIENTS
+    from flexid.aero.coefficients import COEFFICIENTS, CoefficientDerivation
     from flexid.aero.identify import fit_least_squares, select_samples
     from flexid.aero.report import fits_markdown, write_coefficients
-    from flexid.channels import load_channel_set
-    from flexid.datamodule import read_derived
+    from flexid.data.channels import load_channel_set
+    from flexid.data.derived import read_derived
+    from flexid.data.sortie import SortieWarning
     from flexid.errors import ConfigError
-    from flexid.sortie import SortieWarning
 
     args = build_parser().parse_args(argv)
     if args.savgol_window_s <= 0:
         raise ConfigError(f"--savgol-window-s must be positive, got {args.savgol_window_s}")
     channels = load_channel_set("coefficients")
+    derivation = CoefficientDerivation(args.savgol_window_s)
     for name in args.sorties:
         path = Path(name)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", SortieWarning)  # gaps are handled: segments are kept apart
-            derived = read_derived(path, channels, "coefficients", args.savgol_window_s)
+            derived = read_derived(path, channels, derivation)
         samples = select_samples([derived], args.maneuvers)
         available = [c for c in COEFFICIENTS if not samples.frame[c].isna().any()]
         fits = fit_least_squares(samples, available)

@@ -17,7 +17,7 @@ PROG = "flexid-compare"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from flexid.compare import METRICS
+    from flexid.evaluation.compare import METRICS
 
     parser = argparse.ArgumentParser(prog=PROG, description="Compare the held-out metrics of several runs.")
     parser.add_argument("runs", nargs="+", metavar="RUN",
@@ -32,8 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
 @exit_on_flexid_error(PROG)
 def main(argv: list[str] | None = None) -> int:
     from flexid.atomic import write_atomic
-    from flexid.compare import comparison_report, load_metrics
     from flexid.errors import ConfigError
+    from flexid.evaluation.compare import comparison_report, load_metrics
 
     args = build_parser().parse_args(argv)
     frames = [load_metrics(run) for run in args.runs]

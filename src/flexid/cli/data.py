@@ -19,7 +19,7 @@ PROG = "flexid-data"
 
 
 def _import(args) -> int:
-    from flexid.importer import import_to_file
+    from flexid.data.importer import import_to_file
 
     out, sortie = import_to_file(args.log, args.mapping, out=args.out, rate_hz=args.rate,
                                  channel_set=args.channels, overwrite=args.force)
@@ -30,7 +30,7 @@ def _import(args) -> int:
 
 
 def _inspect(args) -> int:
-    from flexid.inspection import inspect_path, render_text, to_jsonable
+    from flexid.data.inspection import inspect_path, render_text, to_jsonable
 
     inspection = inspect_path(args.path, channel_set=args.channels)
     if args.json:
@@ -41,7 +41,7 @@ def _inspect(args) -> int:
 
 
 def _recover(args) -> int:
-    from flexid.sortie_file import recover_sortie
+    from flexid.data.sortie_file import recover_sortie
 
     print(recover_sortie(args.source, args.destination))
     return 0

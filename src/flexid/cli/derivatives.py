@@ -40,8 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     from flexid.aero.identify import identify
     from flexid.aero.report import identification_markdown, side_by_side, write_identification
     from flexid.atomic import write_atomic
+    from flexid.data.sortie import SortieWarning
     from flexid.errors import ConfigError
-    from flexid.sortie import SortieWarning
 
     args = build_parser().parse_args(argv)
     if not 0 < args.delta_fraction < 1:

@@ -16,7 +16,7 @@ from flexid.cli import exit_on_flexid_error
 @hydra.main(config_path="pkg://flexid.conf", config_name="evaluate", version_base="1.3")
 @exit_on_flexid_error("flexid-evaluate")
 def main(cfg: DictConfig) -> None:
-    from flexid.channels import ChannelSet
+    from flexid.data.channels import ChannelSet
     from flexid.evaluation.evaluate import evaluate
     from flexid.evaluation.report import channel_table, summary_table, write_outputs
 

@@ -19,7 +19,7 @@ from flexid.cli import exit_on_flexid_error
 @exit_on_flexid_error("flexid-online")
 def main(cfg: DictConfig) -> None:
     from flexid.evaluation.report import channel_table, summary_table
-    from flexid.online import replay, write_outputs
+    from flexid.online.replay import replay, write_outputs
 
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     metrics, traces, summary = replay(cfg, run_dir)

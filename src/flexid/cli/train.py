@@ -16,7 +16,7 @@ from flexid.cli import exit_on_flexid_error
 @hydra.main(config_path="pkg://flexid.conf", config_name="train", version_base="1.3")
 @exit_on_flexid_error("flexid-train")
 def main(cfg: DictConfig) -> float | None:
-    from flexid.train import train  # after Hydra has parsed the command line: --help stays fast
+    from flexid.training.run import train  # after Hydra has parsed the command line: --help stays fast
 
     # Lightning prints through its own console handler; Hydra's root handler would repeat it.
     for name in ("lightning.pytorch", "lightning.fabric"):

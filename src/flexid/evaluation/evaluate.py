@@ -26,19 +26,19 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from flexid.channels import ChannelSet, load_channel_set
-from flexid.datamodule import read_manifest, sortie_path
+from flexid.data.channels import ChannelSet, load_channel_set
+from flexid.data.datamodule import read_manifest, sortie_path
+from flexid.data.prefilter import moving_average
+from flexid.data.sortie import SortieWarning
+from flexid.data.sortie_file import read_sortie
+from flexid.data.windows import window_starts
 from flexid.errors import ConfigError, MissingChannelsError
 from flexid.evaluation.free_run import Feedback, StreamingLSTM, free_run, one_step, streaming_disagreement
 from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, skill
 from flexid.evaluation.predictors import LinearARX, Persistence
-from flexid.models import LSTMNet
-from flexid.prefilter import moving_average
-from flexid.sortie import SortieWarning
-from flexid.sortie_file import read_sortie
-from flexid.train import load_checkpoint
-from flexid.training import IdentificationModule
-from flexid.windows import window_starts
+from flexid.models.lstm import LSTMNet
+from flexid.training.module import IdentificationModule
+from flexid.training.run import load_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -323,7 +323,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     info = module.hparams["run_info"]
     run_data = dict(info["config"]["data"])
     if run_data.get("derive"):
-        raise ConfigError(f"run {run_dir} maps motion variables to derived {run_data['derive']} (data.derive), not "
+        raise ConfigError(f"run {run_dir} maps motion variables to derived channels (data.derive), not "
                           f"states to next states: there is nothing to run one-step or free; use flexid-derivatives")
     channels = _check_channels(module, info, cfg.get("channels"))
     data_dir = Path(cfg.data.data_dir) if cfg.data.data_dir else run_data_dir(info)

@@ -26,10 +26,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from flexid.data.normalization import Normalizer
 from flexid.evaluation.metrics import errors
-from flexid.models import LSTMNet
-from flexid.normalization import Normalizer
-from flexid.training import decode_outputs
+from flexid.models.lstm import LSTMNet
+from flexid.training.module import decode_outputs
 
 
 class Feedback:
@@ -97,7 +97,7 @@ class WindowStepper:
 
 
 class LSTMPipeline:
-    """An :class:`~flexid.models.LSTMNet` in free-run at one batched recurrent step per row.
+    """An :class:`~flexid.models.lstm.LSTMNet` in free-run at one batched recurrent step per row.
 
     For ``B`` trajectories it holds ``B × window`` recurrences: slot ``k`` of a trajectory is
     the recurrence that started (from zero) at the latest row whose index is ``k`` modulo
@@ -131,7 +131,7 @@ class LSTMPipeline:
 
 
 class StreamingLSTM(nn.Module):
-    """An :class:`~flexid.models.LSTMNet` evaluated with its state carried from row to row,
+    """An :class:`~flexid.models.lstm.LSTMNet` evaluated with its state carried from row to row,
     instead of re-run from a zero state over each window: one recurrent step per prediction
     rather than ``window``. Each run of predictions starts with one window from zero, exactly as
     trained; later predictions also remember rows older than the window. Wherever the trained

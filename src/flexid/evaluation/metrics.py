@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from flexid.channels import wrap_deg
+from flexid.data.channels import wrap_deg
 
 METRICS = ("n", "rmse", "nrmse", "r2", "fit_pct", "max_abs_error")
 

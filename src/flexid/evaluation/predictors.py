@@ -3,7 +3,7 @@ treat them alike and score them on exactly the same samples.
 
 Contract: normalised window ``(batch, window, n_features)`` → normalised targets
 ``(batch, n_targets)`` in the run's target mode, decoded to physical units by the run's
-:class:`~flexid.normalization.Normalizer` (``absolute_targets``).
+:class:`~flexid.data.normalization.Normalizer` (``absolute_targets``).
 
 - :class:`Persistence`: Z(t+1) = Z(t). In free-run it holds the initial state.
 - :class:`LinearARX`: one affine map of the flattened window (the network's own inputs and
@@ -18,7 +18,7 @@ from typing import Iterable, Sequence
 import torch
 from torch import nn
 
-from flexid.normalization import Normalizer
+from flexid.data.normalization import Normalizer
 
 
 class Persistence(nn.Module):

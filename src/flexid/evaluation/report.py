@@ -23,10 +23,11 @@ import numpy as np
 import pandas as pd
 
 from flexid.atomic import write_atomic
-from flexid.channels import ChannelSet
+from flexid.data.channels import ChannelSet
 from flexid.evaluation.evaluate import Evaluation
-from flexid.plots import PREDICTOR_LABELS as LABELS
-from flexid.plots import horizon_figure, prediction_figure
+from flexid.evaluation.figures import PREDICTOR_LABELS as LABELS
+from flexid.evaluation.figures import horizon_figure
+from flexid.training.figures import prediction_figure
 
 
 def _number(value, digits: int = 4) -> str:

@@ -5,7 +5,7 @@ SeedSequence, from which its schedule, turbulence noise, sensor noise and dropou
 
 Layers:
 - :class:`SortieSpec` / :class:`SimulatorSettings`: what to fly and how to simulate it;
-- :func:`simulate_sorties`: specs → :class:`flexid.sortie.Sortie` objects (no file I/O; tests
+- :func:`simulate_sorties`: specs → :class:`flexid.data.sortie.Sortie` objects (no file I/O; tests
   use this);
 - :func:`plan_campaign` / :func:`generate_campaign`: the Hydra config → specs → files and
   ``manifest.yaml`` in the output folder, refusing to overwrite a different campaign.
@@ -26,6 +26,7 @@ import yaml
 from scipy import signal
 
 from flexid.atomic import write_atomic
+from flexid.data.sortie import Sortie
 from flexid.errors import ConfigError
 from flexid.simulator import autopilot as ap
 from flexid.simulator.aircraft import AIR_DENSITY_KGPM3, Aircraft, pack_parameters
@@ -36,7 +37,6 @@ from flexid.simulator.sensors import CHANNELS, NoiseModel, add_noise, ideal_chan
 from flexid.simulator.structure import DEFAULT_MODES, ModeSpec, Structure, build_structure
 from flexid.simulator.trim import Trim, solve_trim
 from flexid.simulator.turbulence import TURBULENCE_LEVELS_W20_MPS, low_altitude_scales
-from flexid.sortie import Sortie
 
 log = logging.getLogger(__name__)
 
@@ -251,7 +251,7 @@ def simulate_sorties(specs: list[SortieSpec], settings: SimulatorSettings | None
     records = integrate(prepared, settings)
     import warnings
 
-    from flexid.sortie import SortieWarning
+    from flexid.data.sortie import SortieWarning
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", SortieWarning)  # dropouts are intended here
@@ -359,7 +359,7 @@ def check_output_dir(out_dir: Path, fingerprint: str, overwrite: bool) -> bool:
 def generate_campaign(cfg: dict) -> dict:
     """Plan, simulate and write the campaign described by ``cfg`` (a plain dict of
     conf/simulate.yaml). Returns the manifest."""
-    from flexid.sortie_file import write_sortie
+    from flexid.data.sortie_file import write_sortie
 
     out_dir = Path(cfg["out_dir"])
     fingerprint = campaign_fingerprint(cfg)

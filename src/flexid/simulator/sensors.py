@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from flexid.channels import wrap_deg
+from flexid.data.channels import wrap_deg
 
 from flexid.simulator.dynamics import AUX_ETA_DDOT, AUX_FX, AUX_PDOT
 from flexid.simulator.state import X_ALT, X_ETA, X_LH, X_P, X_PHI, X_PSI

@@ -1,0 +1,12 @@
+"""The networks: plain ``nn.Module``s, one file per family, all with one contract.
+
+Shape: ``(batch, window, features) -> (batch, outputs)``, in normalised units. Every model is
+built from sizes the data module reports (``input_size``, ``window``, ``output_size``, and
+``state_features`` where a model needs them), never from YAML, so ``model=ffnn|lstm|narx``
+changes nothing else. Reads nothing; the training stage wraps them.
+
+- :mod:`~flexid.models.ffnn`: the study's feedforward network (table 2), optional tapped delay.
+- :mod:`~flexid.models.lstm`: the stacked LSTM (table 3) with its one-row stepper, and the
+  linear-activation cell of the study's faithful preset.
+- :mod:`~flexid.models.narx`: the helicopter study's NARX network.
+"""

@@ -1,0 +1,202 @@
+"""Build a run from its composed config and train it; rebuild a trained model from a checkpoint."""
+from __future__ import annotations
+
+import inspect
+import logging
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from flexid.config import upgrade_run_config
+from flexid.data.channels import ChannelSet
+from flexid.data.datamodule import SortieDataModule
+from flexid.data.normalization import Normalizer
+from flexid.errors import ConfigError
+from flexid.training.figures import PredictionFigureCallback
+from flexid.training.levenberg_marquardt import too_large
+from flexid.training.module import IdentificationModule
+
+log = logging.getLogger(__name__)
+
+
+def build_module(cfg: DictConfig | dict, sizes: dict[str, int], normalizer: Normalizer,
+                 outputs, wrapping, run_info: dict | None = None) -> IdentificationModule:
+    """The network from ``cfg.model`` (a partial) and the data's sizes, wrapped in the module."""
+    cfg = OmegaConf.create(cfg) if isinstance(cfg, dict) else cfg
+    factory = instantiate(cfg.model)
+    accepted = inspect.signature(factory).parameters
+    model = factory(**{k: v for k, v in sizes.items() if k in accepted})  # each model takes the sizes it needs
+    optim = cfg.get("optim") or {}
+    return IdentificationModule(
+        model=model, normalizer=normalizer, outputs=outputs, wrapping=wrapping,
+        optimizer=instantiate(optim["optimizer"]) if "optimizer" in optim else torch.optim.Adam,
+        scheduler=instantiate(optim["scheduler"]) if optim.get("scheduler") else None,
+        monitor=optim.get("monitor", "val/loss"), run_info=run_info,
+        levenberg_marquardt=instantiate(optim["levenberg_marquardt"]) if optim.get("levenberg_marquardt") else None)
+
+
+def _check_levenberg_marquardt(module: IdentificationModule, cfg: DictConfig, output_size: int) -> None:
+    """optim=lm solves one (batch · targets) × parameters problem per iteration: refuse at
+    start-up a problem too large for it, naming the settings that size it."""
+    settings = module.levenberg_marquardt
+    if settings is None:
+        return
+    if cfg.trainer.get("gradient_clip_val"):
+        raise ConfigError("optim=lm takes whole Levenberg–Marquardt steps: trainer.gradient_clip_val must be null")
+    n_params = sum(p.numel() for p in module.model.parameters() if p.requires_grad)
+    residuals = int(cfg.data.batch_size) * output_size
+    if too_large(residuals, n_params, settings):
+        raise ConfigError(
+            f"optim=lm: {cfg.model._target_.rsplit('.', 1)[-1]} has {n_params:,} parameters and data.batch_size="
+            f"{cfg.data.batch_size} gives {residuals:,} residuals; their product {residuals * n_params:.3g} exceeds "
+            f"optim.levenberg_marquardt.max_jacobian_entries={settings.max_jacobian_entries:.3g} (an iteration costs "
+            f"residuals x parameters^2 flops). Use fewer samples per batch, a smaller network (model=narx, "
+            f"channels=rigid, a narrower model.hidden_sizes), or optim=adam")
+
+
+def _resolve_ckpt_path(cfg: DictConfig, run_dir: Path) -> str | None:
+    if cfg.ckpt_path in (None, ""):
+        return None
+    if cfg.ckpt_path == "last":
+        last = run_dir / "checkpoints" / "last.ckpt"
+        if not last.exists():
+            raise ConfigError(f"ckpt_path=last: no {last}; resume needs the interrupted run's folder "
+                              f"(pass the same hydra.run.dir=...)")
+        return str(last)
+    path = Path(cfg.ckpt_path)
+    if not path.is_file():
+        raise ConfigError(f"ckpt_path={cfg.ckpt_path}: no such checkpoint file")
+    return str(path)
+
+
+class BestValidationMetrics(L.Callback):
+    """Keeps every ``val/`` metric of the validation epoch where ``monitor`` was lowest: the
+    epoch the best checkpoint holds (its callback monitors the same metric), and what a sweep
+    should score a trial by, rather than wherever the last epoch happened to land."""
+
+    def __init__(self, monitor: str):
+        self.monitor, self.best, self.epoch = monitor, None, None
+
+    def on_validation_end(self, trainer, pl_module):
+        if trainer.sanity_checking or self.monitor not in trainer.callback_metrics:
+            return
+        metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
+        if self.best is None or metrics[self.monitor] < self.best[self.monitor]:
+            self.best, self.epoch = metrics, trainer.current_epoch
+
+    def state_dict(self):  # resuming keeps the best epoch found before the interruption
+        return {"best": self.best, "epoch": self.epoch}
+
+    def load_state_dict(self, state):
+        self.best, self.epoch = state["best"], state["epoch"]
+
+
+def train(cfg: DictConfig) -> dict[str, float]:
+    """Train one run; returns the validation metrics of its best epoch (by ``optimized_metric``,
+    which a sweep minimises)."""
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
+    L.seed_everything(cfg.seed, workers=True)
+    datamodule: SortieDataModule = instantiate(cfg.data)
+    ckpt_path = _resolve_ckpt_path(cfg, run_dir)
+    datamodule.setup("fit")  # reads the sorties, checks them, fits the normalizer on training data
+    channels = datamodule.channels
+    run_info = {
+        "config": OmegaConf.to_container(cfg, resolve=True),
+        "channel_set": channels.name,
+        "feature_names": list(datamodule.feature_names),
+        "target_names": list(datamodule.target_names),
+        "outputs": list(channels.outputs),
+        "sizes": datamodule.sizes(),
+        "target_mode": datamodule.target_mode,
+        "fs_hz": datamodule.fs_hz,
+        # Absolute: a run's config may name its data relative to wherever training started.
+        "data_dir": str(Path(cfg.data.data_dir).resolve()),
+        "splits": {s: datamodule.sortie_ids(s) for s in ("train", "validation")},
+    }
+    wrapping = [channels.spec(n).wraps for n in channels.outputs]
+    module = build_module(cfg, datamodule.sizes(), datamodule.normalizer, channels.outputs, wrapping, run_info)
+    _check_levenberg_marquardt(module, cfg, datamodule.output_size)
+
+    callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
+    callbacks.append(PredictionFigureCallback(datamodule, seconds=cfg.plot_seconds))
+    best_metrics = BestValidationMetrics(cfg.optimized_metric)
+    callbacks.append(best_metrics)
+    loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values()]
+    trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers)
+    for logger in loggers:
+        experiment = getattr(logger, "experiment", None)
+        if trainer.is_global_zero and hasattr(experiment, "add_text"):
+            experiment.add_text("config", f"```yaml\n{OmegaConf.to_yaml(cfg, resolve=True)}\n```")
+    trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
+
+    metrics = best_metrics.best or {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
+    for logger in loggers:
+        logger.log_hyperparams(_flat_hparams(cfg), metrics={f"hparams/{k}": v for k, v in metrics.items()})
+        logger.finalize("success")  # fit() closed the writer; log_hyperparams reopened it: flush and close
+    best = getattr(trainer.checkpoint_callback, "best_model_path", "")
+    if trainer.is_global_zero:
+        epochs = f"best epoch {best_metrics.epoch} of {trainer.current_epoch}" if best_metrics.best else \
+            f"after {trainer.current_epoch} epoch(s)"
+        print(metrics_table(metrics, channels.outputs, title=f"{cfg.model._target_.rsplit('.', 1)[-1]}: "
+                            f"validation, {epochs} (by {cfg.optimized_metric})"))
+        print(f"run folder: {run_dir}\nbest checkpoint: {best or '(none)'}")
+    return metrics
+
+
+def metrics_table(metrics: dict[str, float], outputs, title: str) -> str:
+    """Validation RMSE per output channel, physical and relative to the channel's training std."""
+    lines = [title, f"  {'channel':<14} {'RMSE':>10} {'RMSE/std':>9}"]
+    for name in outputs:
+        rmse = metrics.get(f"val/rmse/{name}")
+        relative = metrics.get(f"val/rmse_norm/{name}")
+        if rmse is not None:
+            lines.append(f"  {name:<14} {rmse:>10.4g} {relative:>9.3f}" if relative is not None
+                         else f"  {name:<14} {rmse:>10.4g} {'':>9}")
+    if "val/rmse_norm/mean" in metrics:
+        lines.append(f"  {'mean':<14} {'':>10} {metrics['val/rmse_norm/mean']:>9.3f}")
+    return "\n".join(lines)
+
+
+def _flat_hparams(cfg: DictConfig) -> dict[str, Any]:
+    """The settings that tell runs apart, flattened for TensorBoard's HPARAMS tab."""
+    flat: dict[str, Any] = {"model": cfg.model._target_.rsplit(".", 1)[-1], "seed": cfg.seed,
+                            "channels": cfg.channels.name}
+    for group in ("model", "data", "optim"):
+        for key, value in OmegaConf.to_container(cfg[group], resolve=True).items():
+            if key.startswith("_") or key in ("channels",):
+                continue
+            if isinstance(value, dict):
+                for sub, v in value.items():
+                    if not sub.startswith("_") and isinstance(v, (int, float, str, bool)):
+                        flat[f"{group}.{key}.{sub}"] = v
+            elif isinstance(value, (int, float, str, bool)):
+                flat[f"{group}.{key}"] = value
+            elif isinstance(value, list):
+                flat[f"{group}.{key}"] = str(value)
+    return flat
+
+
+def load_checkpoint(path) -> IdentificationModule:
+    """Rebuild a trained module from its checkpoint alone, through the safe loader
+    (``weights_only=True``: tensors and plain containers only, nothing is unpickled)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"no checkpoint at {path}")
+    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    info = checkpoint["hyper_parameters"]["run_info"]
+    info["config"] = upgrade_run_config(info["config"])  # a run from before the layout by stage
+    channels = ChannelSet.from_config(info["config"]["channels"])
+    normalizer = Normalizer(len(info["feature_names"]), len(info["target_names"]), info["feature_names"],
+                            info["target_names"], info["target_mode"])
+    wrapping = [channels.spec(n).wraps for n in info["outputs"]]
+    module = build_module(info["config"], info["sizes"], normalizer, info["outputs"], wrapping, info)
+    module.load_state_dict(checkpoint["state_dict"])
+    module.eval()
+    return module

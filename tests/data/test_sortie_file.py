@@ -1,0 +1,275 @@
+"""Sortie files: round trip, compatibility with the stock MCAP reader, and every kind of bad input."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from google.protobuf import descriptor_pb2
+from mcap.writer import Writer
+
+import flexid
+from flexid.data.channels import load_channel_set
+from flexid.data.sortie import Sortie, SortieWarning
+from flexid.data.sortie_file import _file_descriptor, read_sortie, recover_sortie, write_sortie
+from flexid.errors import SortieFileError
+
+FS = 100.0
+
+
+@pytest.fixture(scope="module")
+def eolo():
+    return load_channel_set("eolo")
+
+
+@pytest.fixture(scope="module")
+def rigid():
+    return load_channel_set("rigid")
+
+
+def make_sortie(channels, n=2000, fs=FS, seed=0, drop=None) -> Sortie:
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / fs
+    frame = pd.DataFrame(rng.normal(size=(n, len(channels))), columns=list(channels), index=t)
+    if drop is not None:
+        frame = frame.drop(frame.index[drop])
+    metadata = {"fs_hz": fs, "aircraft": "test", "configuration": {"mass_kg": 8.87}, "noise_sigma": {"p_dps": 0.1}}
+    return Sortie("t1", metadata, frame, attachments={"sensor_positions.json": b'{"a01z_mps2": [0, 0.2, 0]}'})
+
+
+def test_round_trip_is_exact(tmp_path, eolo):
+    sortie = make_sortie(eolo.channel_names, n=5000)
+    path = write_sortie(tmp_path / "t1.mcap", sortie)
+    back = flexid.read_sortie(path)
+    assert back.id == "t1"
+    assert list(back.frame.columns) == list(eolo.channel_names)
+    np.testing.assert_array_equal(back.frame.to_numpy(), sortie.frame.to_numpy())
+    np.testing.assert_array_equal(back.frame.index.to_numpy(), sortie.frame.index.to_numpy())
+    assert back.metadata["fs_hz"] == FS and back.metadata["configuration"] == {"mass_kg": 8.87}
+    assert back.metadata["noise_sigma"]["p_dps"] == 0.1
+    assert back.attachments == sortie.attachments
+    assert back.segments == [(0, 5000)]
+
+
+def test_chunks_and_indexes_are_readable_by_the_stock_reader(tmp_path, eolo):
+    """Foxglove and the mcap CLI must see what we see: decode through protobuf, CRCs on."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    sortie = make_sortie(eolo.channel_names, n=30000)  # several chunks
+    path = write_sortie(tmp_path / "t1.mcap", sortie, chunk_bytes=1 << 18)
+    with open(path, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()], validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == 30000 * 5
+        assert len(summary.chunk_indexes) > 3
+        q = [(m.log_time, m.sequence, d.q_dps) for _, _, m, d in reader.iter_decoded_messages(topics=["/imu"])]
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert len(q) == 30000
+    np.testing.assert_array_equal([v for _, _, v in q], sortie.frame["q_dps"].to_numpy())
+    assert [s for _, s, _ in q[:3]] == [0, 1, 2]
+    assert json.loads(metadata["sortie"]["fs_hz"]) == FS
+
+
+def test_gaps_split_segments_and_sequence_jumps(tmp_path, eolo):
+    with pytest.warns(SortieWarning, match="1 logging gap"):
+        sortie = make_sortie(eolo.channel_names, n=3000, drop=slice(1000, 1050))
+    path = write_sortie(tmp_path / "t1.mcap", sortie)
+    with pytest.warns(SortieWarning, match="1 logging gap"):
+        back = read_sortie(path)
+    assert back.segments == [(0, 1000), (1000, 2950)]
+    assert back.frame.index[1000] == pytest.approx(10.5)
+
+
+def test_nan_rows_are_kept_but_outside_segments(tmp_path, eolo):
+    sortie = make_sortie(eolo.channel_names, n=1000)
+    sortie.frame.iloc[400:403, 5] = np.nan
+    path = write_sortie(tmp_path / "t1.mcap", sortie)
+    with pytest.warns(SortieWarning, match="3 samples hold NaN"):
+        back = read_sortie(path)
+    assert len(back.frame) == 1000
+    assert back.segments == [(0, 400), (403, 1000)]
+
+
+def test_rigid_only_sortie_reads_for_the_rigid_set_not_the_full_one(tmp_path, eolo, rigid):
+    path = write_sortie(tmp_path / "r.mcap", make_sortie(rigid.inputs))
+    assert read_sortie(path, channel_set=rigid).frame.shape[1] == 18
+    with pytest.raises(SortieFileError, match=r"r\.mcap.*topic\(s\) \['/strain', '/wing_accel'\] missing"):
+        read_sortie(path, channel_set=eolo)
+
+
+def test_missing_channel_is_named(tmp_path, eolo):
+    channels = [c for c in eolo.channel_names if c != "a09y_mps2"]
+    path = write_sortie(tmp_path / "m.mcap", make_sortie(channels))
+    with pytest.raises(SortieFileError, match=r"channel\(s\) \['a09y_mps2'\] missing"):
+        read_sortie(path, channel_set=eolo)
+
+
+def test_sample_rate_other_than_declared(tmp_path, rigid):
+    sortie = make_sortie(rigid.inputs, fs=50.0)
+    sortie.metadata["fs_hz"] = 100.0
+    path = write_sortie(tmp_path / "r.mcap", sortie)
+    with pytest.raises(SortieFileError, match=r"r\.mcap: samples arrive at 50 Hz but the metadata declares fs_hz = 100"):
+        read_sortie(path)
+
+
+def test_empty_and_non_mcap_files(tmp_path):
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(SortieFileError, match="empty.mcap: empty file"):
+        read_sortie(empty)
+    text = tmp_path / "notes.mcap"
+    text.write_text("time,q\n0,1\n")
+    with pytest.raises(SortieFileError, match="notes.mcap: not an MCAP file"):
+        read_sortie(text)
+    with pytest.raises(SortieFileError, match="no such file"):
+        read_sortie(tmp_path / "absent.mcap")
+
+
+def test_truncated_file_is_refused_and_recovered(tmp_path, eolo):
+    sortie = make_sortie(eolo.channel_names, n=20000)
+    path = write_sortie(tmp_path / "t1.mcap", sortie, chunk_bytes=1 << 18)
+    data = path.read_bytes()
+    chunks = _chunk_indexes(data)
+    k = len(chunks) // 2
+    cut = tmp_path / "cut.mcap"
+    # A logger killed mid-flight, in the middle of writing chunk k.
+    cut.write_bytes(data[: chunks[k].chunk_start_offset + chunks[k].chunk_length // 2])
+    with pytest.raises(SortieFileError, match="cut.mcap: truncated.*flexid-data recover"):
+        read_sortie(cut)
+    report = recover_sortie(cut, tmp_path / "fixed.mcap")
+    fixed = read_sortie(tmp_path / "fixed.mcap")
+    n = len(fixed.frame)
+    in_chunk = lambda c: round((c.message_end_time - c.message_start_time) / 1e9 * FS) + 1  # noqa: E731
+    assert report.samples_recovered == n == sum(in_chunk(c) for c in chunks[:k])
+    # What comes back is exactly what was logged, from the first sample on.
+    np.testing.assert_array_equal(fixed.frame.to_numpy(), sortie.frame.to_numpy()[:n])
+    # The chunk the file ends inside is counted as lost, from its surviving header.
+    assert report.samples_lost_cut == in_chunk(chunks[k])
+    assert f"samples recovered: {n}" in str(report)
+
+
+def test_file_cut_between_chunks_recovers_every_chunk(tmp_path, eolo):
+    sortie = make_sortie(eolo.channel_names, n=20000)
+    path = write_sortie(tmp_path / "t1.mcap", sortie, chunk_bytes=1 << 18)
+    data = path.read_bytes()
+    chunks = _chunk_indexes(data)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: chunks[-1].chunk_start_offset + chunks[-1].chunk_length + 40])  # inside its index
+    report = recover_sortie(cut, tmp_path / "fixed.mcap")
+    assert report.samples_recovered == 20000 and report.samples_lost == 0
+
+
+def _chunk_indexes(data: bytes):
+    import io
+
+    from mcap.reader import make_reader
+
+    return make_reader(io.BytesIO(data)).get_summary().chunk_indexes
+
+
+def _flip_byte_inside_chunk(data: bytes, which: int) -> bytes:
+    """Corrupt the compressed payload of the ``which``-th chunk."""
+    chunk = _chunk_indexes(data)[which]
+    position = chunk.chunk_start_offset + chunk.chunk_length // 2
+    damaged = bytearray(data)
+    damaged[position] ^= 0xFF
+    return bytes(damaged)
+
+
+def test_corrupted_chunk_is_refused_and_the_rest_recovered(tmp_path, eolo):
+    sortie = make_sortie(eolo.channel_names, n=20000)
+    path = write_sortie(tmp_path / "t1.mcap", sortie, chunk_bytes=1 << 18)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(_flip_byte_inside_chunk(path.read_bytes(), which=2))
+    with pytest.raises(SortieFileError, match=r"bad.mcap: chunk at byte \d+ (fails its CRC|is corrupted)"):
+        read_sortie(bad)
+    report = recover_sortie(bad, tmp_path / "fixed.mcap")
+    assert len(report.damaged_chunks) == 1
+    with pytest.warns(SortieWarning, match="1 logging gap"):
+        fixed = read_sortie(tmp_path / "fixed.mcap")
+    # Exactly one chunk's samples are gone, counted exactly from its surviving MessageIndex.
+    assert report.samples_lost_damaged == 20000 - len(fixed.frame) > 0
+    assert len(fixed.segments) == 2
+    kept = sortie.frame.index.isin(fixed.frame.index)
+    np.testing.assert_array_equal(fixed.frame.to_numpy(), sortie.frame.to_numpy()[kept])
+
+
+# --- files from other writers: the stock mcap Writer, one message at a time ----------------
+
+def write_with_stock_writer(path, times_s, values, columns, topic="/imu", fs=FS, omit_field=None):
+    proto = _file_descriptor(topic, columns)
+    descriptor_set = descriptor_pb2.FileDescriptorSet(file=[proto]).SerializeToString()
+    from google.protobuf import descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(proto)
+    name = f"flexid.{proto.message_type[0].name}"
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        schema_id = writer.register_schema(name=name, encoding="protobuf", data=descriptor_set)
+        channel_id = writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=schema_id)
+        writer.add_metadata("sortie", {"fs_hz": json.dumps(fs), "sortie_id": json.dumps("foreign")})
+        for i, (t, row) in enumerate(zip(times_s, values)):
+            message = cls(**{c: float(v) for c, v in zip(columns, row) if c != omit_field or i % 2})
+            ns = int(round(t * 1e9))
+            writer.add_message(channel_id, log_time=ns, data=message.SerializeToString(), publish_time=ns, sequence=i)
+        writer.finish()
+
+
+IMU = ["ax_mps2", "ay_mps2", "az_mps2", "phi_deg", "theta_deg", "psi_deg", "p_dps", "q_dps", "r_dps"]
+
+
+def test_foreign_writer_file_reads_the_same(tmp_path):
+    rng = np.random.default_rng(1)
+    t = np.arange(500) / FS
+    values = rng.normal(size=(500, len(IMU)))
+    path = tmp_path / "foreign.mcap"
+    write_with_stock_writer(path, t, values, IMU)
+    back = read_sortie(path)
+    assert back.id == "foreign"
+    np.testing.assert_array_equal(back.frame[IMU].to_numpy(), values)
+
+
+def test_foreign_file_with_omitted_fields_decodes_them_as_nan(tmp_path):
+    t = np.arange(200) / FS
+    path = tmp_path / "sparse.mcap"
+    write_with_stock_writer(path, t, np.ones((200, len(IMU))), IMU, omit_field="q_dps")
+    with pytest.warns(SortieWarning, match="100 samples hold NaN"):
+        back = read_sortie(path)
+    assert np.isnan(back.frame["q_dps"].to_numpy()[::2]).all()
+
+
+@pytest.mark.parametrize(
+    "times, problem",
+    [
+        (np.r_[0:100, 99, 101:200] / FS, "duplicate timestamp at sample 100"),
+        (np.r_[0:100, 98.5, 101:200] / FS, "timestamps go backwards at sample 100"),
+    ],
+)
+def test_bad_timestamps_are_named(tmp_path, times, problem):
+    path = tmp_path / "bad_time.mcap"
+    write_with_stock_writer(path, times, np.zeros((len(times), len(IMU))), IMU)
+    with pytest.raises(SortieFileError, match=f"bad_time.mcap: topic /imu: {problem}"):
+        read_sortie(path)
+
+
+def test_writer_refuses_unknown_channels_and_leaves_no_file(tmp_path, eolo):
+    sortie = make_sortie(list(eolo.channel_names[:3]) + ["airspeed_kt"])
+    with pytest.raises(flexid.errors.ChannelError, match="airspeed_kt"):
+        write_sortie(tmp_path / "x.mcap", sortie)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_failed_write_keeps_the_previous_file(tmp_path, eolo):
+    path = write_sortie(tmp_path / "t1.mcap", make_sortie(eolo.channel_names, n=500))
+    before = path.read_bytes()
+    broken = make_sortie(eolo.channel_names, n=500)
+    broken.frame.index = np.r_[broken.frame.index[:-1], 0.0]  # not increasing
+    with pytest.raises(SortieFileError, match="not strictly increasing"):
+        write_sortie(path, broken)
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["t1.mcap"]

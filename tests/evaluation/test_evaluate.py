@@ -1,0 +1,159 @@
+"""flexid-evaluate on trained runs: every mode scored on the same samples, leaks and bad input
+caught, and the command's files."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from flexid.config import compose
+from flexid.data.channels import load_channel_set
+from flexid.errors import ConfigError
+from flexid.evaluation.evaluate import METRIC_COLUMNS, LeakWarning, evaluate
+from tests.helpers.campaign import random_walk_frame, train_tiny_run, write_campaign, write_tiny_campaign
+
+pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning", "ignore::UserWarning:lightning.*")
+
+BIN = Path(sys.executable).parent
+
+
+# ---- the whole evaluation on a tiny trained run ---------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def trained_runs(tmp_path_factory):
+    """A campaign, an FFNN and an LSTM (window 8) trained for a few steps on it."""
+    root = tmp_path_factory.mktemp("evaluation")
+    campaign = write_tiny_campaign(root / "campaign")
+    runs = {model: train_tiny_run(campaign, root / model, f"model={model}", f"data.window={window}")
+            for model, window in (("ffnn", 1), ("lstm", 8))}
+    return campaign, runs
+
+
+def evaluate_config(run: Path, *overrides: str):
+    cfg = compose("evaluate", [f"run={run}", "free_run.horizons_s=[0.1,0.5]", "free_run.start_every_s=0.5",
+                               *overrides])
+    return cfg
+
+
+@pytest.mark.parametrize("model", ["ffnn", "lstm"])
+def test_evaluation_scores_every_mode_on_the_same_samples(trained_runs, model):
+    campaign, runs = trained_runs
+    evaluation = evaluate(evaluate_config(runs[model]))
+    metrics = evaluation.metrics
+    assert list(metrics.columns) == METRIC_COLUMNS
+    assert set(metrics["mode"]) == {"one_step", "free_run_0.1s", "free_run_0.5s", "free_run_segment"}
+    assert set(metrics.predictor) == {"network", "persistence", "linear_arx"}
+    assert set(metrics.sortie) == {"te1", "te2", "all"} and metrics.held_out.all()
+    # same samples for every predictor: equal counts per (mode, sortie)
+    counts = metrics[metrics.channel == "airspeed_mps"].groupby(["mode", "sortie"]).n.nunique()
+    assert (counts == 1).all()
+    window = evaluation.window
+    one_step = metrics[(metrics["mode"] == "one_step") & (metrics.channel == "airspeed_mps")].set_index(
+        ["sortie", "predictor"]).n
+    # te1 has a gap: segments of 150 and 247 rows each lose `window` rows to the first window
+    assert one_step["te1", "network"] == (150 - window) + (247 - window)
+    assert one_step["all", "network"] == one_step["te1", "network"] + one_step["te2", "network"]
+    segment = metrics[(metrics["mode"] == "free_run_segment") & (metrics.channel == "q_dps")].set_index(
+        ["sortie", "predictor"]).n
+    assert segment["te1", "network"] == one_step["te1", "network"]  # free-run covers the whole segment
+    # the noise floor comes from the sorties' metadata
+    assert np.allclose(metrics[metrics.channel == "q_dps"].noise_sigma, 0.5)
+    # persistence is the baseline the skills refer to: its own skill against itself is undefined
+    persistence = metrics[(metrics.predictor == "persistence") & (metrics.channel != "mean")]
+    assert persistence.skill_vs_persistence.isna().all()
+    network = metrics[(metrics.predictor == "network") & (metrics.channel == "q_dps")]
+    assert network.skill_vs_persistence.notna().all() and network.skill_vs_arx.notna().all()
+
+
+# Class paths as flexid 0.1.0 wrote them into checkpoints, before the package was laid out by
+# stage: written out here, not taken from flexid.config, so the mapping itself is under test.
+OLD_LAYOUT_TARGETS = {"ffnn": "flexid.models.FFNN", "lstm": "flexid.models.LSTMNet"}
+
+
+@pytest.mark.parametrize("model", ["ffnn", "lstm"])
+def test_a_checkpoint_from_before_the_layout_by_stage_evaluates_unchanged(trained_runs, tmp_path, model):
+    campaign, runs = trained_runs
+    (best,) = sorted((runs[model] / "checkpoints").glob("best-*.ckpt"))
+    checkpoint = torch.load(best, map_location="cpu", weights_only=True)
+    config = checkpoint["hyper_parameters"]["run_info"]["config"]
+    assert config["model"]["_target_"] != OLD_LAYOUT_TARGETS[model]
+    config["model"]["_target_"] = OLD_LAYOUT_TARGETS[model]
+    config["data"]["_target_"] = "flexid.datamodule.SortieDataModule"
+    config["data"]["savgol_window_s"] = 0.11  # every old data config carried it
+    old = tmp_path / "checkpoints" / "best-old.ckpt"
+    old.parent.mkdir()
+    torch.save(checkpoint, old)
+    today = evaluate(evaluate_config(runs[model])).metrics
+    before = evaluate(evaluate_config(old)).metrics
+    pd.testing.assert_frame_equal(before.drop(columns="run"), today.drop(columns="run"))
+
+
+def test_a_leaked_test_sortie_is_detected(trained_runs):
+    campaign, runs = trained_runs
+    with pytest.warns(LeakWarning, match="tr1.*train split"):
+        evaluation = evaluate(evaluate_config(runs["ffnn"], "data.test_sorties=[tr1,te2]"))
+    held_out = evaluation.metrics.groupby("sortie").held_out.all()
+    assert not held_out["tr1"] and held_out["te2"] and not held_out["all"]
+    from flexid.evaluation.report import report_markdown
+
+    assert "LEAKED" in report_markdown(evaluation) and "not a generalization score" in report_markdown(evaluation)
+
+
+def test_bad_input_is_a_clear_error(trained_runs, tmp_path):
+    campaign, runs = trained_runs
+    with pytest.raises(ConfigError, match="trained on channel set 'eolo'.*'rigid'"):
+        evaluate(evaluate_config(runs["ffnn"], "channels=rigid"))
+    # a held-out sortie that lacks a channel the model needs
+    channels = load_channel_set("eolo")
+    frame = random_walk_frame(channels.channel_names, n=200, seed=9).drop(columns=["a05z_mps2"])
+    write_campaign(tmp_path, {"short": frame}, {"test": ["short"]})
+    for name in ("tr1", "tr2"):  # the ARX baseline needs the run's training sorties
+        (tmp_path / f"{name}.mcap").symlink_to(campaign / f"{name}.mcap")
+    with pytest.raises(ConfigError, match="short.*a05z_mps2"):
+        evaluate(evaluate_config(runs["ffnn"], f"data.data_dir={tmp_path}", "data.test_sorties=[short]"))
+    with pytest.raises(ConfigError, match="no such run folder"):
+        evaluate(evaluate_config(tmp_path / "nowhere"))
+
+
+def test_the_command_writes_its_files_tensorboard_and_compares(trained_runs, tmp_path):
+    campaign, runs = trained_runs
+    for model in ("ffnn", "lstm"):
+        result = subprocess.run([str(BIN / "flexid-evaluate"), f"run={runs[model]}", "free_run.horizons_s=[0.2]",
+                                 "free_run.start_every_s=0.5"],
+                                capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                                env={"OMP_NUM_THREADS": "1", "PATH": str(BIN)})
+        assert result.returncode == 0, result.stderr[-3000:]
+        assert "persistence" in result.stdout and "report:" in result.stdout
+    out = runs["ffnn"] / "evaluation"
+    metrics = pd.read_csv(out / "metrics.csv")
+    document = json.loads((out / "metrics.json").read_text())
+    assert len(document["metrics"]) == len(metrics) and document["sorties"][0]["id"] == "te1"
+    assert {"te1_one_step.png", "te1_free_run_segment.png", "te1_horizon.png"} <= {p.name for p in (out / "figures").iterdir()}
+    assert "## one_step" in (out / "report.md").read_text()
+    assert not list(tmp_path.iterdir())  # nothing written to the working directory
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(runs["ffnn"] / "tensorboard"), size_guidance={"images": 0, "scalars": 0})
+    events.Reload()
+    assert "evaluation/te1_one_step" in events.Tags()["images"]
+    assert "eval/one_step/network/nrmse_mean" in events.Tags()["scalars"]
+
+    result = subprocess.run([str(BIN / "flexid-compare"), str(runs["ffnn"]), str(runs["lstm"]),
+                             "--out", str(tmp_path / "comparison")], capture_output=True, text=True, timeout=120,
+                            env={"PATH": str(BIN)})
+    assert result.returncode == 0, result.stderr
+    assert "ffnn (FFNN)" in result.stdout and "lstm (LSTMNet)" in result.stdout and "linear ARX" in result.stdout
+    assert (tmp_path / "comparison.md").is_file() and (tmp_path / "comparison.csv").is_file()
+
+
+def test_the_evaluate_config_composes():
+    cfg = compose("evaluate", ["run=somewhere"])
+    assert OmegaConf.to_container(cfg.free_run)["horizons_s"] == [1.0, 5.0] and cfg.checkpoint == "best"

@@ -1,0 +1,165 @@
+"""One-step and free-run: baselines exact where they must be, free-run of a known linear system,
+the LSTM pipeline against re-running every window, streaming only where it is the windowed model."""
+from __future__ import annotations
+
+
+import numpy as np
+import pytest
+import torch
+
+import flexid.evaluation.free_run as free_run_module
+from flexid.data.normalization import Normalizer
+from flexid.errors import ConfigError
+from flexid.evaluation.free_run import Feedback, LSTMPipeline, WindowStepper, free_run, one_step
+from flexid.evaluation.predictors import LinearARX, Persistence
+from flexid.models.lstm import LSTMNet
+
+pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning", "ignore::UserWarning:lightning.*")
+
+
+# ---- predictors and free-run ---------------------------------------------------------------------------
+
+def dyadic_normalizer(n: int, mode: str = "absolute") -> Normalizer:
+    """Means and stds that are powers of two: normalising and back is exact in float32."""
+    norm = Normalizer(n, n, target_mode=mode)
+    norm.feature_mean[:] = 16.0
+    norm.feature_std[:] = 4.0
+    norm.target_mean[:] = 16.0 if mode == "absolute" else 0.0
+    norm.target_std[:] = 4.0 if mode == "absolute" else 0.5
+    norm.target_source[:] = torch.arange(n)
+    return norm
+
+
+@pytest.mark.parametrize("mode", ["absolute", "increment"])
+def test_persistence_has_exactly_zero_error_on_a_constant_signal(mode):
+    norm = dyadic_normalizer(2, mode)
+    feedback = Feedback(norm, [0, 1], [False, False])
+    rows = norm.normalize_inputs(torch.full((50, 2), 20.0))
+    persistence = Persistence(norm, [0, 1])
+    starts = np.arange(0, 45)
+    predicted = one_step(persistence, rows, starts, 3, feedback)
+    assert np.array_equal(predicted, np.full((45, 2), 20.0))
+    trajectories = free_run(persistence, rows, np.array([0, 10]), np.array([40, 20]), 3, feedback)
+    assert np.array_equal(trajectories[0], np.full((40, 2), 20.0))
+    assert np.array_equal(trajectories[1, :20], np.full((20, 2), 20.0)) and np.isnan(trajectories[1, 20:]).all()
+
+
+def second_order_system(n: int = 600, seed: int = 0):
+    """x(t+1) = 1.6 x(t) − 0.8 x(t−1) + 0.5 u(t) (poles 0.8 ± 0.4j: stable, oscillatory); the
+    rows are [u, x], the target is x at the next row."""
+    rng = np.random.default_rng(seed)
+    u = rng.normal(size=n)
+    x = np.zeros(n)
+    for t in range(1, n - 1):
+        x[t + 1] = 1.6 * x[t] - 0.8 * x[t - 1] + 0.5 * u[t]
+    return np.stack([u, x], axis=1)
+
+
+@pytest.mark.parametrize("mode", ["absolute", "increment"])
+def test_free_run_of_a_linear_system_with_its_exact_model_reproduces_the_measured_trajectory(mode):
+    """The ARX, fitted on noise-free data of the system, is the system; fed back on its own
+    predictions for 500 steps (only u measured), it must track x all the way."""
+    data = second_order_system()
+    rows = torch.tensor(data, dtype=torch.float32)
+    norm = Normalizer(2, 1, ["u", "x"], ["x"], target_mode=mode)  # identity statistics
+    norm.target_source[:] = 1
+    window = 2
+    starts = np.arange(len(data) - window)
+    x = rows[starts[:, None] + np.arange(window)]
+    target = rows[starts + window, 1:2] - (rows[starts + window - 1, 1:2] if mode == "increment" else 0)
+    arx = LinearARX.fit([(x, target)], ridge=0.0)
+    coefficients = arx.linear.weight.detach().numpy().ravel()  # rows t-1, t: [u, x] each
+    expected = [0.0, -0.8, 0.5, 1.6 - (1.0 if mode == "increment" else 0.0)]
+    np.testing.assert_allclose(coefficients, expected, atol=1e-4)
+    feedback = Feedback(norm, [1], [False])
+    trajectory = free_run(arx, rows, np.array([10]), 500, window, feedback)[0, :, 0]
+    measured = data[10 + window: 10 + window + 500, 1]
+    assert np.abs(trajectory - measured).max() < 1e-3 * np.abs(measured).max()
+    # and a model that is slightly off drifts away: free-run does feed back its own predictions
+    with torch.no_grad():
+        arx.linear.weight[0, 3] += 0.01
+    drifted = free_run(arx, rows, np.array([10]), 500, window, feedback)[0, :, 0]
+    assert np.abs(drifted - measured).max() > 10 * np.abs(trajectory - measured).max()
+
+
+@pytest.mark.parametrize("activation", ["tanh", "linear"])
+def test_the_lstm_pipeline_equals_re_running_every_window(activation, monkeypatch):
+    torch.manual_seed(0)
+    window = 7
+    net = LSTMNet(5, window, 3, hidden_size=12, num_layers=2, activation=activation).eval()
+    norm = Normalizer(5, 3, target_mode="absolute")
+    feedback = Feedback(norm, [0, 1, 2], [False, False, False])
+    rows = torch.randn(200, 5)
+    starts, steps = np.array([0, 30, 90]), np.array([60, 25, 80])
+    assert isinstance(free_run_module.stepper_for(net, window), LSTMPipeline)
+    pipelined = free_run(net, rows, starts, steps, window, feedback)
+    monkeypatch.setattr(free_run_module, "stepper_for", lambda predictor, w: WindowStepper(predictor))
+    naive = free_run(net, rows, starts, steps, window, feedback)
+    np.testing.assert_allclose(pipelined, naive, atol=1e-5, equal_nan=True)
+    assert np.isnan(pipelined[1, 25:]).all() and not np.isnan(pipelined[2]).any()
+
+
+def _memoryless_or_not(net: LSTMNet, forget_bias: float, recurrent: bool) -> LSTMNet:
+    """Set an LSTM's forget gates (bias) and, optionally, silence its recurrent weights."""
+    with torch.no_grad():
+        for k in range(net.lstm.num_layers):
+            hidden = net.lstm.hidden_size
+            getattr(net.lstm, f"bias_ih_l{k}")[hidden:2 * hidden] = forget_bias
+            getattr(net.lstm, f"bias_hh_l{k}")[hidden:2 * hidden] = 0.0
+            if not recurrent:
+                getattr(net.lstm, f"weight_hh_l{k}").zero_()
+    return net
+
+
+def test_streaming_lstm_is_the_windowed_model_when_memory_is_shorter_than_the_window():
+    torch.manual_seed(0)
+    window = 6
+    norm = Normalizer(5, 3, target_mode="absolute")
+    feedback = Feedback(norm, [0, 1, 2], [False, False, False])
+    rows = torch.randn(300, 5)
+    measured = np.random.default_rng(0).normal(size=(300, 3))
+    starts = np.concatenate([np.arange(0, 120), np.arange(150, 290)])  # two runs (segments)
+    # forget gates shut and no recurrent weights: each step depends on its own row only
+    memoryless = _memoryless_or_not(LSTMNet(5, window, 3, hidden_size=8), -1e4, recurrent=False).eval()
+    streaming = free_run_module.StreamingLSTM(memoryless)
+    np.testing.assert_allclose(one_step(streaming, rows, starts, window, feedback),
+                               one_step(memoryless, rows, starts, window, feedback), atol=1e-6)
+    np.testing.assert_allclose(free_run(streaming, rows, np.array([0, 150]), 60, window, feedback),
+                               free_run(memoryless, rows, np.array([0, 150]), 60, window, feedback), atol=1e-5)
+    gaps = free_run_module.streaming_disagreement(memoryless, rows, measured, starts, window, 1, feedback, 50)
+    assert max(gaps.values()) < 1e-5
+
+    # forget gates wide open: the state remembers far beyond the window, and the check says so
+    remembering = _memoryless_or_not(LSTMNet(5, window, 3, hidden_size=8), 20.0, recurrent=True).eval()
+    gaps = free_run_module.streaming_disagreement(remembering, rows, measured, starts, window, 1, feedback, 50)
+    assert gaps["one_step"] > 0.05 and gaps["free_run"] > 0.05
+    # ...yet the first window of every run is the trained model's, from a zero state, either way
+    first = np.array([0, 150])
+    np.testing.assert_allclose(one_step(free_run_module.StreamingLSTM(remembering), rows, first, window, feedback),
+                               one_step(remembering, rows, first, window, feedback), atol=1e-6)
+
+
+def test_flexid_evaluate_streams_an_lstm_only_when_the_check_agrees():
+    from flexid.evaluation.evaluate import _lstm_network
+
+    torch.manual_seed(0)
+    norm = Normalizer(5, 3, target_mode="absolute")
+    feedback = Feedback(norm, [0, 1, 2], [False, False, False])
+    rows, measured = torch.randn(300, 5), np.random.default_rng(0).normal(size=(300, 3))
+    starts = np.arange(0, 290)
+    for forget_bias, recurrent, streams in ((-1e4, False, True), (20.0, True, False)):
+        net = _memoryless_or_not(LSTMNet(5, 6, 3, hidden_size=8), forget_bias, recurrent).eval()
+        notes = []
+        chosen = _lstm_network(net, "auto", rows, measured, starts, 6, 1, feedback, 50, notes)
+        assert isinstance(chosen, free_run_module.StreamingLSTM) == streams
+        assert ("streaming" if streams else "exactly") in notes[0]
+        assert _lstm_network(net, "window", rows, measured, starts, 6, 1, feedback, 50, []) is net
+    with pytest.raises(ConfigError, match="lstm_state must be one of"):
+        _lstm_network(net, "fast", rows, measured, starts, 6, 1, feedback, 50, [])
+
+
+def test_a_fed_back_heading_stays_on_the_unit_circle():
+    norm = Normalizer(3, 2, target_mode="absolute")
+    feedback = Feedback(norm, [1, 2], [True])
+    row = feedback.next_row(torch.zeros(1, 3), torch.tensor([[0.6, 0.9]]))  # |(sin, cos)| = 1.08
+    assert torch.allclose(row[0, 1:].norm(), torch.tensor(1.0)) and row[0, 0] == 0.0

@@ -1,0 +1,445 @@
+"""Training end to end: every config composes, every model trains, checkpoints reload exactly,
+runs resume and repeat, bad settings fail plainly, sweeps and DDP work, run folders hold what
+they should.
+
+One tiny synthetic campaign (four sorties of a few hundred random-walk samples) serves the whole
+module. In-process runs compose the config as ``flexid-train`` would and call ``train(cfg)``;
+what needs the real command (Hydra's run folder, ``-m``, the sweeper, a kill, DDP's relaunch) runs
+it in a subprocess.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_module
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf, open_dict, read_write
+
+import flexid.training.run
+from flexid.config import CONFIG_MODULE
+from flexid.data.channels import load_channel_set
+from flexid.training.run import load_checkpoint, train
+from tests.helpers.campaign import random_walk_frame, write_campaign
+
+pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning", "ignore::UserWarning:lightning.*")
+
+REPO = Path(__file__).resolve().parents[2]
+CONF = REPO / "conf"
+TRAIN_COMMAND = str(Path(sys.executable).with_name("flexid-train"))
+FS_HZ = 100.0
+# rows, seed, dropped rows (a logging gap: two segments)
+LAYOUT = {
+    "tr1": dict(n=500, seed=1, drop=range(200, 205)),
+    "tr2": dict(n=400, seed=2),
+    "va1": dict(n=300, seed=3),
+    "te1": dict(n=250, seed=4),
+}
+SPLIT = {"train": ["tr1", "tr2"], "validation": ["va1"], "test": ["te1"]}
+LONGEST_SEGMENT = 400
+# Small batches, no progress bar: a run of seconds whose epoch still has tens of steps.
+QUICK = ["data.batch_size=32", "trainer.enable_progress_bar=false", "plot_seconds=1.0"]
+MODELS = sorted(p.stem for p in (CONF / "model").glob("*.yaml"))
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory) -> Path:
+    names = load_channel_set("eolo").channel_names
+    frames = {sortie_id: random_walk_frame(names, **spec) for sortie_id, spec in LAYOUT.items()}
+    return write_campaign(tmp_path_factory.mktemp("campaign"), frames, SPLIT)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def process_state():
+    """One torch thread while this module runs: the runs are tiny, and on a busy two-core machine
+    torch's second intra-op thread mostly waits for a core (an LSTM step gets ~30x slower;
+    subprocesses get OMP_NUM_THREADS=1 too). Afterwards, put back what training changes for the
+    whole process: the thread count, Lightning's deterministic-algorithms switch, and the root
+    logger Hydra's main() reconfigures."""
+    threads, deterministic = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+    torch.use_deterministic_algorithms(deterministic)
+    root.handlers[:], root.level = handlers, level
+
+
+def compose_run(run_dir: Path, overrides: list[str]) -> DictConfig:
+    """The task config ``flexid-train`` would hand to ``train`` for these overrides, with Hydra's
+    run-time config set (run folder = ``run_dir``), as Hydra's own ``run_job`` does."""
+    with initialize_config_module(CONFIG_MODULE, version_base="1.3"):
+        cfg = compose("train", overrides=[f"hydra.run.dir={run_dir}", *overrides], return_hydra_config=True)
+    with open_dict(cfg):
+        cfg.hydra.runtime.output_dir = str(run_dir)
+    HydraConfig.instance().set_config(cfg)
+    task = copy.deepcopy(cfg)
+    with read_write(task), open_dict(task):
+        del task["hydra"]
+    return task
+
+
+def train_in_process(run_dir: Path, campaign: Path, *overrides: str):
+    """Train one run; returns its metrics and the trained module (caught as train() builds it)."""
+    built = []
+    real = flexid.training.run.build_module
+
+    def build_and_keep(*args, **kwargs):
+        built.append(real(*args, **kwargs))
+        return built[-1]
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(flexid.training.run, "build_module", build_and_keep)
+        try:
+            metrics = train(compose_run(run_dir, [f"data.data_dir={campaign}", *QUICK, *overrides]))
+        finally:
+            HydraConfig.instance().cfg = None
+    return metrics, built[0]
+
+
+def flexid_train(cwd: Path, *args: str, wait: bool = True):
+    """Run the real command line in a subprocess, outputs under ``cwd``, ``tests.helpers``
+    importable. ``wait=False`` returns the running process, in its own process group (a kill
+    reaches everything it started), its stderr going to ``cwd/stderr.log`` (a pipe nobody reads
+    while the test polls could fill up and stall it)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+               OMP_NUM_THREADS="1")
+    command = [TRAIN_COMMAND, *args]
+    if not wait:
+        with open(cwd / "stderr.log", "w") as stderr:
+            return subprocess.Popen(command, cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=stderr,
+                                    start_new_session=True)
+    return subprocess.run(command, cwd=cwd, env=env, text=True, capture_output=True, timeout=300)
+
+
+def data_args(campaign: Path) -> list[str]:
+    return [f"data.data_dir={campaign}", *QUICK]
+
+
+def tensorboard_events(run_dir: Path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run_dir / "tensorboard"), size_guidance={"scalars": 0, "images": 0, "tensors": 0})
+    events.Reload()
+    return events
+
+
+# ---- every config composes ----------------------------------------------------------------------
+
+GROUP_FILES = sorted(f"{p.parent.name}={p.stem}" for group in ("model", "optim", "experiment", "debug", "trainer", "hparams_search", "task")
+                     for p in (CONF / group).glob("*.yaml"))
+
+
+@pytest.mark.parametrize("choice", GROUP_FILES)
+def test_every_config_composes(choice):
+    with initialize_config_module(CONFIG_MODULE, version_base="1.3"):
+        cfg = compose("train", overrides=[choice], return_hydra_config=True)
+    for key in cfg:  # nothing left mandatory ('???') in the task config
+        if key != "hydra":
+            OmegaConf.to_container(OmegaConf.create({key: cfg[key]}), resolve=False, throw_on_missing=True)
+    assert cfg.model._target_ in ("flexid.models.ffnn.FFNN", "flexid.models.lstm.LSTMNet", "flexid.models.narx.NARX")
+    assert cfg.data.window >= 1 and cfg.optimized_metric.startswith("val/")
+    if choice.startswith("hparams_search="):
+        sweeper = cfg.hydra.sweeper
+        assert "OptunaSweeper" in sweeper._target_ and sweeper.direction == "minimize"
+        assert sweeper.sampler.seed is not None and sweeper.params
+        assert cfg.hydra.mode.name == "MULTIRUN"
+
+
+def test_the_default_groups_are_all_covered():
+    groups = {c.split("=")[0] for c in GROUP_FILES}
+    assert {"model", "experiment", "debug", "trainer", "hparams_search", "task"} <= groups
+    assert {"paper_ffnn", "paper_lstm"} <= {c.split("=")[1] for c in GROUP_FILES if c.startswith("experiment=")}
+
+
+@pytest.mark.parametrize("experiment, target, activation", [("paper_ffnn", "flexid.models.ffnn.FFNN", None),
+                                                            ("paper_lstm", "flexid.models.lstm.LSTMNet", "linear")])
+def test_paper_experiments_train_on_one_continuous_sortie_of_the_default_campaign(experiment, target, activation):
+    from flexid.config import compose as flexid_compose
+    from flexid.simulator.campaign import plan_campaign
+
+    cfg = flexid_compose("train", [f"experiment={experiment}"])
+    assert cfg.model._target_ == target and cfg.model.get("activation") == activation
+    specs, split = plan_campaign(OmegaConf.to_container(flexid_compose("simulate"), resolve=False))
+    by_id = {s.sortie_id: s for s in specs}
+    train_ids, val_ids, test_ids = list(cfg.data.train_sorties), list(cfg.data.val_sorties), list(cfg.data.test_sorties)
+    assert len(train_ids) == 1 and train_ids[0] in split["train"]
+    longest_clean = max((by_id[i] for i in split["train"] if not by_id[i].dropouts), key=lambda s: s.duration_s)
+    assert train_ids[0] == longest_clean.sortie_id and not by_id[train_ids[0]].dropouts
+    assert val_ids == split["validation"]
+    assert sorted(train_ids + val_ids + test_ids) == sorted(by_id)  # every other flight is tested
+
+
+# ---- every model trains; checkpoints reload exactly; runs repeat ---------------------------------
+
+@pytest.fixture(scope="module")
+def trained(campaign, tmp_path_factory):
+    """One debug=fast run per model, trained on first use: model -> (run folder, metrics, module)."""
+    runs = {}
+
+    def get(model: str):
+        if model not in runs:
+            run_dir = tmp_path_factory.mktemp(f"run-{model}")
+            metrics, module = train_in_process(run_dir, campaign, f"model={model}", "debug=fast")
+            runs[model] = run_dir, metrics, module
+        return runs[model]
+    return get
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_every_model_trains_a_few_steps(trained, model):
+    run_dir, metrics, module = trained(model)
+    outputs = load_channel_set("eolo").outputs
+    assert {"val/loss", "val/rmse_norm/mean", *(f"val/rmse/{name}" for name in outputs)} <= set(metrics)
+    assert all(np.isfinite(v) for v in metrics.values())
+    assert module.trainer.global_step == 5  # debug=fast: 5 batches
+    assert (run_dir / "checkpoints" / "last.ckpt").is_file()
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_a_checkpoint_alone_reproduces_the_trained_predictions(trained, campaign, model):
+    run_dir, _, module = trained(model)
+    reloaded = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")
+    datamodule = module.trainer.datamodule
+    x, _ = datamodule.gather("validation", np.arange(64))
+    module.eval()
+    with torch.no_grad():
+        assert torch.equal(reloaded(x), module(x))
+    assert torch.equal(reloaded.predict_physical(x), module.predict_physical(x))
+    assert type(reloaded.model) is type(module.model)
+
+
+def final_weights(module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in module.model.state_dict().items()}
+
+
+def test_training_is_deterministic_given_the_seed(campaign, tmp_path):
+    runs = {}
+    for name, seed in (("a", 7), ("b", 7), ("c", 8)):
+        _, module = train_in_process(tmp_path / name, campaign, "debug=fast", f"seed={seed}")
+        runs[name] = final_weights(module)
+    assert runs["a"].keys() == runs["b"].keys()
+    assert all(torch.equal(runs["a"][k], runs["b"][k]) for k in runs["a"])
+    assert not all(torch.equal(runs["a"][k], runs["c"][k]) for k in runs["a"])
+
+
+def test_train_returns_the_best_epoch_and_the_best_checkpoint_holds_it(campaign, tmp_path):
+    """A sweep scores a trial by its best validation epoch, the one its best checkpoint holds,
+    not by wherever the last epoch landed. A learning rate this high makes the epochs jump."""
+    run_dir = tmp_path / "run"
+    metrics, module = train_in_process(run_dir, campaign, "debug=fast", "trainer.max_epochs=4",
+                                       "optim.optimizer.lr=0.05", "callbacks.early_stopping.patience=10")
+    logged = [event.value for event in tensorboard_events(run_dir).Scalars("val/rmse_norm/mean")]
+    assert len(logged) == 4
+    assert metrics["val/rmse_norm/mean"] == pytest.approx(min(logged), rel=1e-6)
+    best_epoch = int(np.argmin(logged))
+    (best,) = (run_dir / "checkpoints").glob("best-*.ckpt")
+    assert best.name == f"best-epoch{best_epoch:03d}.ckpt"
+
+
+def test_levenberg_marquardt_trains_a_narx_and_its_checkpoint_resumes_mu(campaign, tmp_path):
+    """optim=lm: the LM iterations drive the training loss down (the random-walk sorties' offsets
+    differ, so validation need not follow); steps are counted, the best checkpoint is kept, and μ
+    travels in the checkpoint for a resumed run."""
+    run_dir = tmp_path / "lm"
+    metrics, module = train_in_process(run_dir, campaign, "model=narx", "optim=lm", "channels=rigid",
+                                       "data.batch_size=200", "trainer.max_epochs=4",
+                                       "callbacks.early_stopping.patience=10")
+    assert module.levenberg_marquardt is not None and not module.automatic_optimization
+    events = tensorboard_events(run_dir)
+    train_loss = [e.value for e in events.Scalars("train/loss_epoch")]
+    assert len(train_loss) == 4 and train_loss[-1] < 0.2 * train_loss[0]
+    assert np.isfinite(metrics["val/loss"]) and module.trainer.global_step == 4
+    assert list((run_dir / "checkpoints").glob("best-*.ckpt"))
+    checkpoint = torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=True)
+    assert checkpoint["lm_mu"] == pytest.approx(module.lm_mu)
+    reloaded = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")
+    x, _ = module.trainer.datamodule.gather("validation", np.arange(16))
+    with torch.no_grad():
+        assert torch.equal(reloaded(x), module(x))
+
+
+def test_levenberg_marquardt_refuses_a_problem_too_large_at_start_up(campaign, tmp_path):
+    with pytest.raises(flexid.training.run.ConfigError, match="data.batch_size=200000"):
+        train_in_process(tmp_path / "big", campaign, "optim=lm", "data.batch_size=200000")
+
+
+# ---- bad settings fail at start-up, plainly ------------------------------------------------------
+
+BAD_SETTINGS = {
+    "unknown channel": (["channels.outputs=[q_degps]"], "q_degps"),
+    "window longer than every segment": ([f"data.window={LONGEST_SEGMENT + 100}"], "no window fits"),
+    "empty split": (["data.val_sorties=[]"], "validation split is empty"),
+    "missing data dir": (["data.data_dir={missing}"], "flexid-simulate"),
+    "resume without a checkpoint": (["ckpt_path=last"], "same hydra.run.dir"),
+}
+
+
+@pytest.mark.parametrize("case", BAD_SETTINGS)
+def test_invalid_settings_fail_at_start_up_with_a_clear_message(campaign, tmp_path, monkeypatch, capsys, case):
+    """flexid-train's own main(), in process: exit 2 and one line on stderr; any other exception
+    (a traceback, from the command line) would escape pytest.raises."""
+    from flexid.cli.train import main
+
+    overrides, expected = BAD_SETTINGS[case]
+    args = [a.format(missing=tmp_path / "no-such-campaign") for a in overrides]
+    monkeypatch.setattr(sys, "argv", ["flexid-train", *data_args(campaign), f"hydra.run.dir={tmp_path / 'run'}", *args])
+    with pytest.raises(SystemExit) as exit_info:
+        main()
+    stderr = capsys.readouterr().err
+    assert exit_info.value.code == 2, stderr
+    errors = [line for line in stderr.splitlines() if line.startswith("flexid-train: error: ")]
+    assert len(errors) == 1 and expected in errors[0], stderr
+    assert not (tmp_path / "run" / "checkpoints").exists()  # failed before training began
+
+
+def test_the_command_line_reports_a_bad_setting_without_a_traceback(tmp_path):
+    result = flexid_train(tmp_path, f"data.data_dir={tmp_path / 'no-such-campaign'}", f"hydra.run.dir={tmp_path / 'run'}")
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines()[-1].startswith("flexid-train: error: data directory")
+    assert "flexid-simulate" in result.stderr
+
+
+# ---- resume ----------------------------------------------------------------------------------------
+
+def in_epoch(checkpoint) -> int:
+    """Training batches of its epoch a checkpoint had run (optimizer steps taken) when saved mid-epoch.
+    ("ready", not "completed": a step checkpoint is written before its batch counts as completed.)"""
+    return checkpoint["loops"]["fit_loop"]["epoch_loop.batch_progress"]["current"]["ready"]
+
+
+def _training_batches(campaign: Path, batch_size: int) -> int:
+    from hydra.utils import instantiate
+
+    with initialize_config_module(CONFIG_MODULE, version_base="1.3"):
+        cfg = compose("train", overrides=[*data_args(campaign), f"data.batch_size={batch_size}"])
+    datamodule = instantiate(cfg.data)
+    datamodule.setup("fit")
+    return len(datamodule.train_dataloader())
+
+
+def test_a_killed_run_resumes_from_its_last_checkpoint(campaign, tmp_path):
+    run_dir, record = tmp_path / "run", tmp_path / "record"
+    args = [*data_args(campaign), f"hydra.run.dir={run_dir}", "data.batch_size=16", "trainer.max_epochs=2",
+            "callbacks.model_checkpoint.every_n_train_steps=2",
+            "+callbacks.record._target_=tests.helpers.recording.RecordTraining", f"+callbacks.record.out_dir={record}"]
+    last = run_dir / "checkpoints" / "last.ckpt"
+    run = flexid_train(tmp_path, *args, wait=False)
+    # conf/callbacks/default.yaml's unmonitored resume_checkpoint writes last.ckpt every 2 steps
+    # from the first epoch on; kill the run as soon as one written mid-epoch is on disk.
+    killed, seen = False, None
+    deadline = time.monotonic() + 240
+    while run.poll() is None and time.monotonic() < deadline:
+        stamp = last.stat().st_mtime_ns if last.exists() else None
+        if stamp is not None and stamp != seen:
+            seen = stamp
+            if in_epoch(torch.load(last, map_location="cpu", weights_only=True)) > 0:
+                os.killpg(run.pid, signal.SIGKILL)
+                killed = True
+                break
+        time.sleep(0.01)
+    run.wait()
+    stderr = (tmp_path / "stderr.log").read_text()
+    assert killed, f"no mid-epoch checkpoint before the run ended (rc {run.returncode}):\n{stderr[-3000:]}"
+    assert run.returncode == -signal.SIGKILL and not (record / "rank0.json").exists()
+    saved = torch.load(last, map_location="cpu", weights_only=True)  # a step or two on from the one seen
+    steps_per_epoch = _training_batches(campaign, batch_size=16)
+    assert saved["global_step"] == saved["epoch"] * steps_per_epoch + in_epoch(saved)
+    assert 0 < in_epoch(saved) < steps_per_epoch  # killed mid-epoch
+
+    resumed = flexid_train(tmp_path, *args, "ckpt_path=last")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    seen_by_resumed = json.loads((record / "rank0.json").read_text())
+    assert seen_by_resumed["start_global_step"] == saved["global_step"] > 0
+    assert seen_by_resumed["start_epoch"] == saved["epoch"]
+    assert seen_by_resumed["end_epoch"] == 2  # max_epochs reached
+    assert seen_by_resumed["end_global_step"] == 2 * steps_per_epoch  # no batch trained twice or skipped
+    assert seen_by_resumed["batches"] == 2 * steps_per_epoch - saved["global_step"]
+
+
+# ---- multirun and sweeps; what a run folder holds ---------------------------------------------------
+
+@pytest.fixture(scope="module")
+def multirun(campaign, tmp_path_factory) -> Path:
+    sweep_dir = tmp_path_factory.mktemp("multirun") / "sweep"
+    result = flexid_train(sweep_dir.parent, "-m", "model=ffnn,lstm", "debug=fast", *data_args(campaign),
+                          f"hydra.sweep.dir={sweep_dir}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    return sweep_dir
+
+
+def test_multirun_makes_one_run_folder_per_job(multirun):
+    runs = sorted(p for p in multirun.iterdir() if p.is_dir())
+    assert [p.name for p in runs] == ["0", "1"]
+    targets = [OmegaConf.load(p / ".hydra" / "config.yaml").model._target_ for p in runs]
+    assert targets == ["flexid.models.ffnn.FFNN", "flexid.models.lstm.LSTMNet"]
+    for run in runs:
+        assert (run / "checkpoints" / "last.ckpt").is_file()
+        assert list((run / "checkpoints").glob("best-*.ckpt"))
+
+
+@pytest.mark.parametrize("job", ["0", "1"])
+def test_a_run_folder_holds_its_config_checkpoints_and_tensorboard(multirun, job):
+    run = multirun / job
+    composed = OmegaConf.load(run / ".hydra" / "config.yaml")
+    assert composed.trainer.max_epochs == 1 and composed.data.data_dir  # the composed, overridden config
+    assert list((run / "tensorboard").glob("events.out.tfevents.*"))
+    events = tensorboard_events(run)
+    tags = events.Tags()
+    outputs = load_channel_set("eolo").outputs
+    assert {"train/loss_step", "val/loss", "val/rmse_norm/mean", *(f"val/rmse/{n}" for n in outputs)} <= set(tags["scalars"])
+    assert "val/prediction" in tags["images"]
+    assert "config/text_summary" in tags["tensors"]
+    config_text = events.Tensors("config/text_summary")[0].tensor_proto.string_val[0].decode()
+    assert "SortieDataModule" in config_text
+    hparams = events.PluginTagToContent("hparams")
+    # All three, or the HPARAMS tab drops the run (start info: its values; end info: it finished).
+    assert {"_hparams_/experiment", "_hparams_/session_start_info", "_hparams_/session_end_info"} <= set(hparams)
+    assert b"hparams/val/rmse_norm/mean" in hparams["_hparams_/experiment"]
+
+
+@pytest.mark.slow  # ~10 s; the multirun above covers -m, test_every_config_composes the sweeper's config
+def test_the_optuna_sweep_runs_its_trials_and_writes_the_result(campaign, tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    result = flexid_train(tmp_path, "hparams_search=optuna", "hydra.sweeper.n_trials=2", "debug=fast",
+                          *data_args(campaign), f"hydra.sweep.dir={sweep_dir}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    trials = sorted(p.name for p in sweep_dir.iterdir() if p.is_dir())
+    assert trials == ["0", "1"]
+    assert all((sweep_dir / t / "checkpoints" / "last.ckpt").is_file() for t in trials)
+    best = OmegaConf.load(sweep_dir / "optimization_results.yaml")
+    assert best.name == "optuna" and np.isfinite(best.best_value)
+    # data.batch_size is in the search space, but fixed on this command line: Optuna leaves it alone.
+    assert set(best.best_params) == {"model.hidden_sizes", "optim.optimizer.lr"}
+    tried = [OmegaConf.load(sweep_dir / t / ".hydra" / "overrides.yaml") for t in trials]
+    assert all(any(o.startswith("optim.optimizer.lr=") for o in overrides) for overrides in tried)
+
+
+# ---- DDP ---------------------------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_ddp_ranks_train_on_disjoint_windows(campaign, tmp_path):
+    record = tmp_path / "record"
+    result = flexid_train(tmp_path, "trainer=ddp", "trainer.devices=2", "debug=fast", *data_args(campaign),
+                          f"hydra.run.dir={tmp_path / 'run'}",
+                          "+callbacks.record._target_=tests.helpers.recording.RecordTraining",
+                          f"+callbacks.record.out_dir={record}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    ranks = [json.loads((record / f"rank{r}.json").read_text()) for r in (0, 1)]
+    assert all(r["world_size"] == 2 and r["batches"] == 5 for r in ranks)
+    first, second = (set(r["samples"]) for r in ranks)
+    assert len(first) == len(ranks[0]["samples"]) == len(ranks[1]["samples"]) == 5 * 32
+    assert not first & second
+    assert (tmp_path / "run" / "checkpoints" / "last.ckpt").is_file()
