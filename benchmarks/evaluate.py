@@ -21,10 +21,11 @@ import torch
 from flexid.data.channels import load_channel_set
 from flexid.data.normalization import Normalizer
 from flexid.data.windows import window_starts
-from flexid.evaluation.free_run import Feedback, StreamingLSTM, free_run, one_step
+from flexid.evaluation.free_run import free_run, one_step
 from flexid.evaluation.predictors import LinearARX, Persistence
 from flexid.models.ffnn import FFNN
 from flexid.models.lstm import LSTMNet
+from flexid.training.rollout import Feedback, StreamingLSTM
 
 FS_HZ = 100.0
 

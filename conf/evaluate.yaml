@@ -27,7 +27,7 @@ baselines:
 # steps per prediction); stream carries the state from row to row (one step per prediction,
 # ~6x faster overall); auto checks the two against each other on the held-out sorties and
 # streams when no prediction differs by more than 1 % of the exact model's RMS error (report.md's
-# notes give the figure).
+# notes give the figure). An LSTM trained with loss=simulation was trained streaming: auto streams it.
 lstm_state: auto
 batch_size: 4096           # windows per one-step batch
 threads: null              # torch intra-op threads; null: torch's default

@@ -7,13 +7,17 @@
 # Outputs: <run>/evaluation/ (metrics.csv for flexid-compare, report.md, figures/growth.png) and
 # the run's TensorBoard.
 defaults:
-  - _self_
   # The rigid-body set by default (controls + the 13 states, 19 features): the study's learners
   # are small, and MRAN's EKF costs grow with the square of its parameter count.
   - channels: rigid
   - data: campaign
   - learner: mran
+  - _self_
   - override hydra/job_logging: stdout
+
+# The recursive learners predict the absolute next state, as in the study.
+data:
+  target_mode: absolute
 
 task_name: online
 seed: 0

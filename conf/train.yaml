@@ -11,6 +11,7 @@ defaults:
   - model: ffnn
   - trainer: default
   - optim: adam            # after trainer: optim=lm sets trainer options
+  - loss: one_step         # loss=simulation: simulation-error training (after optim: it sets optim.monitor)
   - callbacks: default
   - logger: tensorboard
   - task: dynamics         # task=coefficients: the coefficient network (flexid-derivatives)
@@ -24,8 +25,17 @@ seed: 0
 # with the same hydra.run.dir).
 ckpt_path: null
 # The metric that picks the best epoch: the best checkpoint and early stopping monitor it, and
-# train() returns the best epoch's value (what a sweep, hparams_search=optuna, minimises).
+# train() returns the best epoch's value (what a sweep, hparams_search=optuna, minimises). The
+# loss group sets it: val/rmse_norm/mean (one-step, every output's RMSE over its training std,
+# heading included) for loss=one_step, val/rmse_norm_free_run_5s/mean for loss=simulation; any
+# val/ metric works, e.g. val/rmse_norm_free_run_1s/mean.
 optimized_metric: val/rmse_norm/mean
+# Free-run of the validation sorties at every validation epoch (val/rmse_norm_free_run_<h>s/...):
+# trajectories of each horizon started every start_every_s, at most max_trajectories of them.
+validation:
+  horizons_s: [1.0, 5.0]
+  start_every_s: 2.0
+  max_trajectories: 256
 # torch intra-op threads; null keeps torch's default (one per core).
 threads: null
 # Seconds of the fixed validation segment drawn in TensorBoard at each validation epoch.

@@ -11,12 +11,14 @@ window: 1                    # input rows per sample; conf/model/lstm.yaml sets 
 delays: null                 # FFNN tapped delay: k past samples means window = k + 1
 horizon: 1                   # target row = last input row + horizon
 stride: 1                    # rows between training window starts (validation/test use every window)
-target_mode: absolute        # absolute: the next state (the study); increment: next minus current
+target_mode: increment       # increment: next minus current, over its own std (a skip path); absolute: the study's
 batch_size: 256
 shuffle: true
 memory_map: false            # true: cache per-sortie arrays as .npy and memory-map them (big campaigns)
 cache_dir: null              # null: <data_dir>/.flexid-cache
 prefilter: null              # moving_average: causal per-segment smoothing before windowing (NARX study)
 prefilter_window: 5          # rows the moving average spans
+# (rollout_s, the measured rows a training sample carries beyond its window, is set by
+# flexid-train from loss.horizon_s: loss=simulation)
 derive: null                 # a derivation's _target_: train on derived channels (task=coefficients sets one)
 seed: ${seed}                 # the run's seed: a seed sweep also reshuffles

@@ -12,10 +12,12 @@
 # A campaign of your own: override data.data_dir and the three sortie lists.
 defaults:
   - override /model: ffnn
+  - override /loss: one_step
 
 task_name: paper_ffnn
 
 data:
+  target_mode: absolute   # the study's targets: the next state itself
   train_sorties: [eolo-sim-01]
   val_sorties: [eolo-sim-07]
   test_sorties: [eolo-sim-02, eolo-sim-03, eolo-sim-04, eolo-sim-05, eolo-sim-06, eolo-sim-08, eolo-sim-09]

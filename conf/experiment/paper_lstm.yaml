@@ -8,10 +8,12 @@
 # separate flights ruin the LSTM); validation eolo-sim-07; test every other flight.
 defaults:
   - override /model: lstm_paper
+  - override /loss: one_step
 
 task_name: paper_lstm
 
 data:
+  target_mode: absolute   # the study's targets: the next state itself
   train_sorties: [eolo-sim-01]
   val_sorties: [eolo-sim-07]
   test_sorties: [eolo-sim-02, eolo-sim-03, eolo-sim-04, eolo-sim-05, eolo-sim-06, eolo-sim-08, eolo-sim-09]

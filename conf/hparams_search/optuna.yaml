@@ -12,7 +12,6 @@
 defaults:
   - override /hydra/sweeper: optuna
 
-optimized_metric: val/rmse_norm/mean
 
 hydra:
   mode: MULTIRUN   # a sweep without -m on the command line

@@ -11,7 +11,6 @@ defaults:
   - override /hydra/sweeper: optuna
   - override /model: lstm
 
-optimized_metric: val/rmse_norm/mean
 
 hydra:
   mode: MULTIRUN

@@ -16,3 +16,4 @@ data:
     savgol_window_s: 0.11   # Savitzky-Golay window of the angular accelerations (zero lag, ~10 Hz)
   window: 1
   horizon: 0
+  target_mode: absolute   # the coefficients are not inputs: there is no current value to add to

@@ -409,3 +409,63 @@ def test_increment_needs_the_outputs_among_the_inputs(campaign):
     controls_only = load_channel_set("eolo", overrides=["channels.inputs=[throttle_pct,elevator_deg]"])
     with pytest.raises(ConfigError, match=r"outputs \['airspeed_mps'.* are not among the inputs"):
         SortieDataModule(data_dir=campaign, channels=controls_only, target_mode="increment")
+
+
+# ---- rollout samples, the horizon guard, output spreads ----------------------------------------
+
+@pytest.mark.parametrize("memory_map", [False, True])
+def test_rollout_samples_carry_the_measured_rows_after_their_window_inside_one_segment(campaign, eolo, tmp_path,
+                                                                                     memory_map):
+    one_step = ready(campaign, eolo, window=3, target_mode="increment")
+    rollout = ready(campaign, eolo, window=3, target_mode="increment", rollout_s=0.2, memory_map=memory_map,
+                    cache_dir=tmp_path / "cache")
+    assert rollout.rollout_rows == 20
+    windows = rollout.windows("train")
+    x, y = rollout.gather("train", np.arange(len(windows)))
+    assert x.shape[1] == 3 + 20
+    # the first window and its target are the one-step sample starting at the same row
+    reference = one_step.windows("train").reset_index().set_index(["sortie_id", "start_row"])["index"]
+    ids = reference.loc[list(zip(windows.sortie_id, windows.start_row))].to_numpy()
+    x1, y1 = one_step.gather("train", ids)
+    assert torch.equal(x[:, :3], x1) and torch.equal(y, y1)
+    # the rows after the window are the sortie's next rows, all in the window's segment
+    rows, segments = one_step.split_rows("train")
+    starts = one_step._split("train").starts[ids]
+    assert torch.equal(x, rows[starts[:, None] + np.arange(23)])
+    segment = np.searchsorted(segments[:, 0], starts, side="right") - 1
+    assert (starts + 23 <= segments[segment, 1]).all()
+    # fewer samples than one-step ones: a rollout needs its rows inside the segment
+    assert len(windows) == one_step.num_windows("train") - 19 * len(segments)
+    # validation stays one-step
+    assert rollout.gather("validation", np.arange(4))[0].shape[1] == 3
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(horizon=0), r"data.horizon=0 puts the target on the window's own last row.*horizon >= 1"),
+    (dict(rollout_s=0.5, horizon=2), "a rollout feeds each prediction back as the next row, so it needs data.horizon=1"),
+    (dict(rollout_s=-1.0), "data.rollout_s must be a number of seconds >= 0"),
+])
+def test_settings_that_make_no_dynamics_model_are_refused(campaign, eolo, kwargs, message):
+    with pytest.raises(ConfigError, match=message):
+        SortieDataModule(data_dir=campaign, channels=eolo, **kwargs)
+
+
+def test_a_rollout_needs_every_output_fed_back(campaign):
+    controls_only = load_channel_set("eolo", overrides=["channels.inputs=[throttle_pct,elevator_deg]"])
+    with pytest.raises(ConfigError, match=r"feeds every prediction back, but outputs \['airspeed_mps'"):
+        SortieDataModule(data_dir=campaign, channels=controls_only, rollout_s=1.0)
+
+
+def test_output_spreads_include_the_heading_on_the_circle(campaign, eolo):
+    dm = ready(campaign, eolo, window=1)
+    std = dm.output_std()
+    assert list(std) == list(eolo.outputs)
+    assert std["q_dps"] == pytest.approx(float(dm.normalizer.feature_std[eolo.feature_names.index("q_dps")]))
+    # heading: the RMS of its deviation from its circular mean over the training segments' rows, wrapped
+    sorties = [read_sortie(campaign / f"{i}.mcap", eolo) for i in SPLIT["train"]]
+    headings = np.concatenate([s.frame["psi_deg"].to_numpy()[a:b] for s in sorties for a, b in s.segments])
+    radians = np.deg2rad(headings)
+    centre = np.arctan2(np.sin(radians).mean(), np.cos(radians).mean())
+    deviation = np.rad2deg(np.angle(np.exp(1j * (radians - centre))))
+    assert std["psi_deg"] == pytest.approx(np.sqrt(np.mean(deviation ** 2)), rel=1e-3)
+    assert 0 < std["psi_deg"] < 180

@@ -8,11 +8,13 @@ import pytest
 import torch
 
 import flexid.evaluation.free_run as free_run_module
+import flexid.training.rollout as rollout_module
 from flexid.data.normalization import Normalizer
 from flexid.errors import ConfigError
-from flexid.evaluation.free_run import Feedback, LSTMPipeline, WindowStepper, free_run, one_step
+from flexid.evaluation.free_run import free_run, one_step
 from flexid.evaluation.predictors import LinearARX, Persistence
 from flexid.models.lstm import LSTMNet
+from flexid.training.rollout import Feedback, LSTMPipeline, WindowStepper
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning", "ignore::UserWarning:lightning.*")
 
@@ -91,9 +93,9 @@ def test_the_lstm_pipeline_equals_re_running_every_window(activation, monkeypatc
     feedback = Feedback(norm, [0, 1, 2], [False, False, False])
     rows = torch.randn(200, 5)
     starts, steps = np.array([0, 30, 90]), np.array([60, 25, 80])
-    assert isinstance(free_run_module.stepper_for(net, window), LSTMPipeline)
+    assert isinstance(rollout_module.stepper_for(net, window), LSTMPipeline)
     pipelined = free_run(net, rows, starts, steps, window, feedback)
-    monkeypatch.setattr(free_run_module, "stepper_for", lambda predictor, w: WindowStepper(predictor))
+    monkeypatch.setattr(rollout_module, "stepper_for", lambda predictor, w: WindowStepper(predictor))
     naive = free_run(net, rows, starts, steps, window, feedback)
     np.testing.assert_allclose(pipelined, naive, atol=1e-5, equal_nan=True)
     assert np.isnan(pipelined[1, 25:]).all() and not np.isnan(pipelined[2]).any()

@@ -7,7 +7,8 @@ import torch
 from torch import nn
 
 from flexid.data.normalization import Normalizer
-from flexid.training.module import IdentificationModule, decode_outputs, wrapped_error_deg
+from flexid.training.module import IdentificationModule, wrapped_error_deg
+from flexid.training.rollout import decode_outputs
 
 OUTPUTS = ("airspeed_mps", "psi_deg")
 WRAPPING = (False, True)
@@ -34,9 +35,13 @@ class Constant(nn.Module):
         return self.value.expand(x.shape[0], -1)
 
 
+# Each output's training spread, as the data module records it in run_info (heading's in degrees).
+OUTPUT_STD = {"airspeed_mps": 2.0, "psi_deg": 30.0}
+
+
 def module_for(mode: str, prediction) -> IdentificationModule:
     return IdentificationModule(Constant(prediction), make_normalizer(mode), OUTPUTS, WRAPPING,
-                                optimizer=torch.optim.SGD)
+                                optimizer=torch.optim.SGD, run_info={"output_std": OUTPUT_STD})
 
 
 def test_absolute_mode_maps_back_to_physical_units():
@@ -69,9 +74,10 @@ def test_logged_rmse_is_the_hand_computed_physical_rmse():
     module._log_channel_metrics("val")
     assert logged["val/rmse/airspeed_mps"] == pytest.approx(np.sqrt((1 + 9) / 2), rel=1e-5)
     assert logged["val/rmse/psi_deg"] == pytest.approx(np.sqrt((4 + 81) / 2), rel=1e-4)
-    # RMSE over the training std of the channel's value (2 m/s); heading has no std in degrees.
+    # RMSE over the training spread of the channel (2 m/s; heading 30 deg), heading in the mean too
     assert logged["val/rmse_norm/airspeed_mps"] == pytest.approx(np.sqrt(5) / 2, rel=1e-5)
-    assert "val/rmse_norm/psi_deg" not in logged
+    assert logged["val/rmse_norm/psi_deg"] == pytest.approx(np.sqrt((4 + 81) / 2) / 30, rel=1e-4)
+    assert logged["val/rmse_norm/mean"] == pytest.approx((np.sqrt(5) / 2 + np.sqrt(42.5) / 30) / 2, rel=1e-4)
 
 
 def test_decode_and_wrap_helpers():

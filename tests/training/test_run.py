@@ -137,7 +137,8 @@ def tensorboard_events(run_dir: Path):
 
 # ---- every config composes ----------------------------------------------------------------------
 
-GROUP_FILES = sorted(f"{p.parent.name}={p.stem}" for group in ("model", "optim", "experiment", "debug", "trainer", "hparams_search", "task")
+GROUP_FILES = sorted(f"{p.parent.name}={p.stem}" for group in ("model", "optim", "loss", "experiment", "debug", "trainer",
+                                                                "hparams_search", "task")
                      for p in (CONF / group).glob("*.yaml"))
 
 
@@ -159,7 +160,7 @@ def test_every_config_composes(choice):
 
 def test_the_default_groups_are_all_covered():
     groups = {c.split("=")[0] for c in GROUP_FILES}
-    assert {"model", "experiment", "debug", "trainer", "hparams_search", "task"} <= groups
+    assert {"model", "loss", "experiment", "debug", "trainer", "hparams_search", "task"} <= groups
     assert {"paper_ffnn", "paper_lstm"} <= {c.split("=")[1] for c in GROUP_FILES if c.startswith("experiment=")}
 
 
@@ -220,6 +221,65 @@ def test_a_checkpoint_alone_reproduces_the_trained_predictions(trained, campaign
     assert type(reloaded.model) is type(module.model)
 
 
+def test_the_simulation_loss_trains_through_the_rollout_and_selects_by_free_run(campaign, tmp_path):
+    metrics, module = train_in_process(tmp_path / "run", campaign, "debug=fast", "loss=simulation", "loss.horizon_s=0.3",
+                                       "validation.horizons_s=[0.1,0.5]",
+                                       "optimized_metric=val/rmse_norm_free_run_0.5s/mean")
+    assert module.simulation_loss.horizon_s == 0.3 and module.trainer.datamodule.rollout_rows == 30
+    x, _ = next(iter(module.trainer.datamodule.train_dataloader()))
+    assert x.shape[1] == 1 + 30  # each sample: its window and the 30 measured rows of its rollout
+    outputs = load_channel_set("eolo").outputs
+    for key in ("val/rmse_norm_free_run_0.1s", "val/rmse_norm_free_run_0.5s", "val/rmse_norm"):
+        assert {f"{key}/{name}" for name in (*outputs, "mean")} <= set(metrics), key  # heading included
+        assert np.isfinite(metrics[f"{key}/mean"])
+    mean = np.mean([metrics[f"val/rmse_norm_free_run_0.5s/{name}"] for name in outputs])
+    assert metrics["val/rmse_norm_free_run_0.5s/mean"] == pytest.approx(mean)
+    assert (tmp_path / "run" / "checkpoints" / "best-epoch000.ckpt").is_file()
+
+
+def test_an_lstm_trained_by_simulation_error_is_evaluated_with_the_state_handling_it_was_trained_with(campaign,
+                                                                                                      tmp_path):
+    from flexid.config import compose as flexid_compose
+    from flexid.evaluation.evaluate import evaluate
+
+    metrics, module = train_in_process(tmp_path / "run", campaign, "debug=fast", "model=lstm", "model.hidden_size=8",
+                                       "model.num_layers=1", "data.window=4", "loss=simulation", "loss.horizon_s=0.1",
+                                       "validation.horizons_s=[0.1,0.5]",
+                                       "optimized_metric=val/rmse_norm_free_run_0.5s/mean")
+    assert np.isfinite(metrics["val/rmse_norm_free_run_0.5s/mean"])
+    x, _ = next(iter(module.trainer.datamodule.train_dataloader()))
+    assert x.shape[1] == 4 + 10
+    evaluation = evaluate(flexid_compose("evaluate", [f"run={tmp_path / 'run'}", "free_run.horizons_s=[0.1]",
+                                                      "figures=false"]))
+    assert any("the state handling it was trained with" in note for note in evaluation.notes)
+    network = evaluation.metrics[(evaluation.metrics.predictor == "network") & (evaluation.metrics.channel != "mean")]
+    assert np.isfinite(network.rmse).all()
+
+
+def test_validation_free_run_is_the_evaluations_free_run_on_the_validation_sortie(trained, campaign):
+    """The validation epoch's free-run metric, recomputed from the checkpoint with the
+    evaluation's own free-run and metrics code on the same trajectories."""
+    from flexid.evaluation.free_run import free_run
+    from flexid.evaluation.metrics import errors
+
+    run_dir, metrics, module = trained("ffnn")
+    reloaded = load_checkpoint(run_dir / "checkpoints" / "last.ckpt")
+    datamodule = module.trainer.datamodule
+    rows, segments = datamodule.split_rows("validation")
+    steps, every = 100, 200  # 1 s at 100 Hz, starts every 2 s (conf/train.yaml's validation)
+    from flexid.data.windows import window_starts
+    starts = window_starts(segments, 1, steps, every)
+    predicted = free_run(reloaded.model, rows, starts, steps, 1, reloaded.feedback)
+    measured = load_channel_set("eolo").decode_targets(
+        reloaded.normalizer.denormalize_inputs(rows)[:, list(reloaded.feedback.fed_features)].numpy()).to_numpy()
+    truth = measured[starts[:, None] + 1 + np.arange(steps)]
+    wraps = [name == "psi_deg" for name in reloaded.outputs]
+    error = errors(truth.reshape(-1, 13), predicted.reshape(-1, 13), wraps)
+    std = reloaded.hparams["run_info"]["output_std"]
+    expected = np.sqrt((error ** 2).mean(axis=0)) / np.array([std[n] for n in reloaded.outputs])
+    assert metrics["val/rmse_norm_free_run_1s/mean"] == pytest.approx(expected.mean(), rel=1e-4)
+
+
 def final_weights(module) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in module.model.state_dict().items()}
 
@@ -253,8 +313,9 @@ def test_levenberg_marquardt_trains_a_narx_and_its_checkpoint_resumes_mu(campaig
     differ, so validation need not follow); steps are counted, the best checkpoint is kept, and μ
     travels in the checkpoint for a resumed run."""
     run_dir = tmp_path / "lm"
+    # absolute targets: the random walks' increments are white noise, with nothing to fit
     metrics, module = train_in_process(run_dir, campaign, "model=narx", "optim=lm", "channels=rigid",
-                                       "data.batch_size=200", "trainer.max_epochs=4",
+                                       "data.target_mode=absolute", "data.batch_size=200", "trainer.max_epochs=4",
                                        "callbacks.early_stopping.patience=10")
     assert module.levenberg_marquardt is not None and not module.automatic_optimization
     events = tensorboard_events(run_dir)
@@ -283,6 +344,13 @@ BAD_SETTINGS = {
     "empty split": (["data.val_sorties=[]"], "validation split is empty"),
     "missing data dir": (["data.data_dir={missing}"], "flexid-simulate"),
     "resume without a checkpoint": (["ckpt_path=last"], "same hydra.run.dir"),
+    "a dynamics target on the input's own row": (["data.horizon=0"], "data.horizon=0 puts the target"),
+    "Levenberg-Marquardt with a simulation loss": (["model=narx", "optim=lm", "loss=simulation",
+                                                    "optimized_metric=val/rmse_norm/mean"],
+                                                   "use loss=one_step with it"),
+    "a free-run metric validation does not compute": (["optimized_metric=val/rmse_norm_free_run_3s/mean"],
+                                                      "validation free-runs only [1.0, 5.0] s"),
+    "a free-run longer than the validation segments": (["loss=simulation"], "needs 501 continuous validation rows"),
 }
 
 

@@ -1,4 +1,4 @@
-"""Sorties → batches of windows for one-step training, split by sortie.
+"""Sorties → batches of windows for one-step and simulation-error training, split by sortie.
 
 Batches are ``(x, y)``:
 
@@ -7,11 +7,18 @@ Batches are ``(x, y)``:
   ``x`` to ``(batch, window * n_features)``. The LSTM reads the window as a sequence.
 - ``y``: ``(batch, n_targets)`` float32, the normalised target at row
   ``start + window - 1 + horizon``: the state itself (``target_mode="absolute"``, as in the study)
-  or its change from the window's last row (``"increment"``). Heading's increment is taken on its
+  or its change from the window's last row (``"increment"``; the change from the value the
+  network sees there, prefiltered where ``prefilter`` is set, to the raw logged target). Heading's increment is taken on its
   (sin, cos) pair component by component, ``sin ψ(t+h) − sin ψ(t)`` and ``cos ψ(t+h) − cos ψ(t)``:
   the pair is continuous through ±180°, so nothing wraps, and ``current + increment`` gives back
   the absolute pair exactly. :meth:`flexid.data.normalization.Normalizer.absolute_targets` does that
   sum from ``x``, so a checkpoint alone recovers the absolute state in physical units.
+
+With ``rollout_s`` > 0 (the simulation-error loss, :mod:`flexid.training.rollout`), a training
+``x`` holds ``window + n`` rows, ``n`` = ``rollout_s`` in rows: the first window and the ``n``
+measured rows a rollout from it lands on (their controls drive it, their states are its
+targets), all inside one continuous segment; ``y`` stays the first window's target.
+Validation and test batches are always one-step windows.
 
 Hot path: each split's sorties are held as one concatenated table of rows, and a batch is one
 vectorised gather ``features[starts[:, None] + arange(window)]``. The sampler yields arrays of
@@ -98,13 +105,19 @@ class _SortieArrays:
     segments: list[tuple[int, int]]  # continuous row ranges, stop exclusive
 
 
-def _targets_of(targets: np.ndarray, ends: slice | np.ndarray, horizon: int, increment: bool) -> np.ndarray:
-    """Targets of the windows whose last input row is ``ends``: raw float32, ``(n, n_targets)``."""
+def _targets_of(targets: np.ndarray, features: np.ndarray, source: np.ndarray | None, ends: slice | np.ndarray,
+                horizon: int) -> np.ndarray:
+    """Targets of the windows whose last input row is ``ends``: raw float32, ``(n, n_targets)``.
+
+    With ``source`` (increment mode: each target's feature column) the target is the change from
+    the feature the network sees at the window's last row, which is what
+    :meth:`~flexid.data.normalization.Normalizer.absolute_targets` adds back. Without a prefilter
+    that feature is the target's own logged value."""
     if isinstance(ends, slice):
         nxt = targets[ends.start + horizon: ends.stop + horizon]
-        return nxt - targets[ends] if increment else np.asarray(nxt)
+        return nxt - features[ends][:, source] if source is not None else np.asarray(nxt)
     nxt = targets[ends + horizon]
-    return nxt - targets[ends] if increment else nxt
+    return nxt - features[ends][:, source] if source is not None else nxt
 
 
 def _standardise(values: np.ndarray, mean: torch.Tensor, std: torch.Tensor) -> np.ndarray:
@@ -124,15 +137,16 @@ class _ConcatenatedRows:
     """
 
     def __init__(self, sorties: Sequence[_SortieArrays], normalizer: Normalizer, window: int, horizon: int,
-                 increment: bool):
+                 source: np.ndarray | None, rows: int):
         features = np.concatenate([s.features for s in sorties])
         targets = np.concatenate([s.targets for s in sorties])
         y_by_end = np.full_like(targets, np.nan)
-        y_by_end[: len(targets) - horizon] = _targets_of(targets, slice(0, len(targets) - horizon), horizon, increment)
+        y_by_end[: len(targets) - horizon] = _targets_of(targets, features, source, slice(0, len(targets) - horizon),
+                                                         horizon)
         # Normalised once, by the same ops the memory-mapped path applies to each batch.
         self.features = _standardise(features, normalizer.feature_mean, normalizer.feature_std)
         self.y_by_end = _standardise(y_by_end, normalizer.target_mean, normalizer.target_std)
-        self.offsets_window = np.arange(window)
+        self.offsets_window = np.arange(rows)  # the window, and the rollout's rows after it
         self.last = window - 1
 
     def gather(self, starts: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
@@ -147,14 +161,14 @@ class _MappedRows:
     """A split left on disk: per-sortie memory maps, gathered per sortie, normalised per batch."""
 
     def __init__(self, sorties: Sequence[_SortieArrays], offsets: np.ndarray, normalizer: Normalizer, window: int,
-                 horizon: int, increment: bool):
+                 horizon: int, source: np.ndarray | None, rows: int):
         self.sorties, self.offsets, self.normalizer = list(sorties), offsets, normalizer
-        self.window, self.horizon, self.increment = window, horizon, increment
-        self.offsets_window = np.arange(window)
+        self.window, self.horizon, self.source = window, horizon, source
+        self.offsets_window = np.arange(rows)
 
     def gather(self, starts: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         first = self.sorties[0]
-        x = np.empty((len(starts), self.window, first.features.shape[1]), dtype=np.float32)
+        x = np.empty((len(starts), len(self.offsets_window), first.features.shape[1]), dtype=np.float32)
         y = np.empty((len(starts), first.targets.shape[1]), dtype=np.float32)
         owner = np.searchsorted(self.offsets, starts, side="right") - 1
         for k in np.unique(owner):  # a loop over sorties, not samples
@@ -162,7 +176,7 @@ class _MappedRows:
             local = starts[pick] - self.offsets[k]
             sortie = self.sorties[k]
             x[pick] = sortie.features[local[:, None] + self.offsets_window]
-            y[pick] = _targets_of(sortie.targets, local + self.window - 1, self.horizon, self.increment)
+            y[pick] = _targets_of(sortie.targets, sortie.features, self.source, local + self.window - 1, self.horizon)
         norm = self.normalizer
         x, y = _standardise(x, norm.feature_mean, norm.feature_std), _standardise(y, norm.target_mean, norm.target_std)
         return torch.from_numpy(x), torch.from_numpy(y)
@@ -273,7 +287,10 @@ class SortieDataModule(L.LightningDataModule):
         cache_dir: where that cache goes; default ``<data_dir>/.flexid-cache``.
         seed: seeds the epoch permutations.
         prefilter: ``None`` or ``"moving_average"`` (:mod:`flexid.data.prefilter`: causal, per segment),
-            applied to inputs and targets alike; ``prefilter_window`` rows.
+            applied to the inputs only (targets stay as logged); ``prefilter_window`` rows.
+        rollout_s: seconds of measured rows each training sample carries beyond its window, for
+            the simulation-error loss (0: one-step windows). Needs ``horizon`` 1 and every
+            target among the inputs (it is fed back).
         derive: ``None`` (the logged channels) or a :class:`~flexid.data.derived.Derivation`
             (Hydra builds it from ``data.derive._target_``): each sortie becomes its derived
             channels, e.g. ``task=coefficients``'s equation-error coefficients and motion
@@ -286,7 +303,7 @@ class SortieDataModule(L.LightningDataModule):
                  horizon: int = 1, stride: int = 1, target_mode: str = "absolute", batch_size: int = 256,
                  shuffle: bool = True, memory_map: bool = False, cache_dir: str | os.PathLike | None = None,
                  seed: int = 0, prefilter: str | None = None, prefilter_window: int = 5,
-                 derive: Derivation | None = None):
+                 derive: Derivation | None = None, rollout_s: float = 0.0):
         super().__init__()
         self.data_dir = Path(data_dir)
         self.channels = self._channel_set(channels)
@@ -298,6 +315,9 @@ class SortieDataModule(L.LightningDataModule):
         if not isinstance(horizon, (int, np.integer)) or horizon < 0:
             raise ConfigError(f"data.horizon must be a whole number >= 0, got {horizon!r}")
         self.derive = check_derivation(derive)
+        if isinstance(rollout_s, bool) or not isinstance(rollout_s, (int, float)) or rollout_s < 0:
+            raise ConfigError(f"data.rollout_s must be a number of seconds >= 0, got {rollout_s!r}")
+        self.rollout_s = float(rollout_s)
         if delays is not None:
             if not isinstance(delays, (int, np.integer)) or delays < 0:
                 raise ConfigError(f"data.delays must be a whole number >= 0, got {delays!r}")
@@ -323,6 +343,19 @@ class SortieDataModule(L.LightningDataModule):
             raise ConfigError(f"target_mode=increment adds each predicted change to the current value, which the "
                               f"network must see: outputs {absent} are not among the inputs of channel set "
                               f"'{self.channels.name}'")
+        inputs_as_targets = [n for n, i in zip(self.target_names, self.target_feature_index) if i >= 0]
+        if self.horizon == 0 and inputs_as_targets:
+            raise ConfigError(f"data.horizon=0 puts the target on the window's own last row, where the network "
+                              f"already sees {inputs_as_targets} as inputs: a dynamics model predicts at least one "
+                              f"row ahead (horizon >= 1); horizon 0 is for static maps such as task=coefficients")
+        if self.rollout_s > 0:
+            if self.horizon != 1:
+                raise ConfigError(f"data.rollout_s={rollout_s}: a rollout feeds each prediction back as the next row, "
+                                  f"so it needs data.horizon=1, got {self.horizon}")
+            if -1 in self.target_feature_index:
+                absent = [n for n, i in zip(self.target_names, self.target_feature_index) if i < 0]
+                raise ConfigError(f"data.rollout_s={rollout_s}: a rollout feeds every prediction back, but outputs "
+                                  f"{absent} are not among the inputs of channel set '{self.channels.name}'")
         self._splits: dict[str, _Split] = {}
         self._normalizer: Normalizer | None = None
         self._data_normalizer: Normalizer | None = None
@@ -369,6 +402,13 @@ class SortieDataModule(L.LightningDataModule):
         """The campaign's common sample rate."""
         self._require_setup()
         return self._fs_hz
+
+    @property
+    def rollout_rows(self) -> int:
+        """Rows a training sample carries beyond its window (``rollout_s`` at the sample rate)."""
+        if self._fs_hz is None:
+            raise RuntimeError("SortieDataModule: call setup() first (the Trainer does it)")
+        return round(self.rollout_s * self._fs_hz)
 
     @property
     def normalizer(self) -> Normalizer:
@@ -440,8 +480,7 @@ class SortieDataModule(L.LightningDataModule):
         sortie = read_derived(path, self.channels, self.derive, sortie_id)
         features, targets = self.channels.features(sortie.frame), self.channels.targets(sortie.frame)
         if self.prefilter == "moving_average":
-            features = moving_average(features, sortie.segments, self.prefilter_window)
-            targets = moving_average(targets, sortie.segments, self.prefilter_window)
+            features = moving_average(features, sortie.segments, self.prefilter_window)  # the inputs only
         return _SortieArrays(sortie_id, path, sortie.fs_hz, sortie.time_s, features, targets,
                              [tuple(s) for s in sortie.segments])
 
@@ -507,16 +546,19 @@ class SortieDataModule(L.LightningDataModule):
                 raise ConfigError(f"the normalizer handed to use_normalizer() has {given.feature_mean.numel()} features, "
                                   f"{given.target_mean.numel()} targets, target_mode '{given.target_mode}'; this data "
                                   f"module has {wanted[0]}, {wanted[1]}, '{wanted[2]}'")
+        self._output_std = self._fit_output_std(splits["train"])
         # The model may adopt (and move to a GPU) the public normalizer; the data path keeps a
         # CPU copy of its own.
         self._data_normalizer = copy.deepcopy(self._normalizer).cpu()
-        increment = self.target_mode == "increment"
+        source = self._increment_source()
         for split in splits.values():
+            rows = self.window + (self.rollout_rows if split.name == "train" else 0)
             if self.memory_map:
                 split.rows = _MappedRows(split.sorties, split.offsets, self._data_normalizer, self.window, self.horizon,
-                                         increment)
+                                         source, rows)
             else:
-                split.rows = _ConcatenatedRows(split.sorties, self._data_normalizer, self.window, self.horizon, increment)
+                split.rows = _ConcatenatedRows(split.sorties, self._data_normalizer, self.window, self.horizon, source,
+                                               rows)
                 for s in split.sorties:  # the concatenated copy is all the hot path needs
                     s.features = s.targets = None
         self._splits = splits
@@ -527,14 +569,17 @@ class SortieDataModule(L.LightningDataModule):
         segments = np.array([(a + offsets[k], b + offsets[k]) for k, s in enumerate(sorties) for a, b in s.segments],
                             dtype=np.int64).reshape(-1, 2)
         segment_sortie = np.array([k for k, s in enumerate(sorties) for _ in s.segments], dtype=np.int64)
-        starts = window_starts(segments, self.window, self.horizon, self.stride if split == "train" else 1)
+        # A training sample with a rollout spans its window and the rollout's rows after it.
+        rollout = max(self.rollout_rows - 1, 0) if split == "train" else 0
+        starts = window_starts(segments, self.window + rollout, self.horizon, self.stride if split == "train" else 1)
         if len(starts) == 0:
-            needed = self.window + self.horizon
+            needed = self.window + rollout + self.horizon
             longest = segments[:, 1] - segments[:, 0] if len(segments) else np.zeros(1, dtype=np.int64)
             k = int(np.argmax(longest))
             where = f" (sortie '{sorties[segment_sortie[k]].id}')" if len(segments) else ""
             raise ConfigError(
-                f"no window fits in the {split} split: window {self.window} + horizon {self.horizon} needs "
+                f"no window fits in the {split} split: window {self.window} + horizon {self.horizon}"
+                f"{f' + rollout {rollout}' if rollout else ''} needs "
                 f"{needed} continuous samples ({needed / self._fs_hz:.3g} s at {self._fs_hz:g} Hz), but the longest "
                 f"segment holds {int(longest[k])} samples{where}; shorten data.window or check the sorties' gaps")
         return _Split(split, sorties, offsets, segments, segment_sortie, starts)
@@ -543,13 +588,15 @@ class SortieDataModule(L.LightningDataModule):
         """Statistics over the training segments' rows only (features) and over the targets the
         training windows ask for (at stride 1), chunk by chunk so memory maps stay on disk."""
         increment = self.target_mode == "increment"
+        source = self._increment_source()
         feature_chunks, target_chunks = [], []
         for s in train.sorties:
             for a, b in s.segments:
                 feature_chunks.append(s.features[a:b])
                 first_end, stop_end = a + self.window - 1, b - self.horizon
                 if stop_end > first_end:
-                    target_chunks.append(_targets_of(s.targets, slice(first_end, stop_end), self.horizon, increment))
+                    target_chunks.append(_targets_of(s.targets, s.features, source, slice(first_end, stop_end),
+                                                     self.horizon))
         def circular(names):  # one flag per network column: a wrapping channel gives (sin, cos)
             return [flag for n in names for flag in ((True, True) if self.channels.spec(n).wraps else (False,))]
 
@@ -559,6 +606,10 @@ class SortieDataModule(L.LightningDataModule):
             feature_chunks, target_chunks, feature_circular=circular(self.channels.inputs),
             target_circular=target_circular, feature_names=self.feature_names, target_names=self.target_names,
             target_mode=self.target_mode, target_source=self.target_feature_index if increment else None)
+
+    def _increment_source(self) -> np.ndarray | None:
+        """Each target's feature column in increment mode (what the increment is taken from)."""
+        return np.asarray(self.target_feature_index, dtype=np.int64) if self.target_mode == "increment" else None
 
     # ---- loaders -------------------------------------------------------------------------------
 
@@ -588,6 +639,44 @@ class SortieDataModule(L.LightningDataModule):
         return self._loader("test", False)
 
     # ---- for evaluation and plots ----------------------------------------------------------------
+
+    def split_rows(self, split: str) -> tuple[torch.Tensor, np.ndarray]:
+        """Every normalised feature row of a split, sorties one after another ``(rows,
+        n_features)``, and its continuous segments ``(n_segments, 2)`` as row ranges (stop
+        exclusive): what a free-run over the split starts from and is driven by."""
+        data = self._split(split)
+        if isinstance(data.rows, _ConcatenatedRows):
+            return torch.from_numpy(data.rows.features), data.segments
+        norm = self._data_normalizer
+        rows = np.concatenate([np.asarray(s.features, dtype=np.float32) for s in data.sorties])
+        return torch.from_numpy(_standardise(rows, norm.feature_mean, norm.feature_std)), data.segments
+
+    def output_std(self) -> dict[str, float]:
+        """Each output's spread on the training sorties, for dimensionless errors: the training
+        std of its current value where it is an input (else, for absolute targets, of the
+        target); for a wrapping output (heading) the RMS of its wrapped deviation from its
+        circular mean, in degrees, as the evaluation's NRMSE takes it."""
+        self._require_setup()
+        return dict(self._output_std)
+
+    def _fit_output_std(self, train: _Split) -> dict[str, float]:
+        norm, names = self._normalizer, self.feature_names
+        std, k = {}, 0
+        for name in self.channels.outputs:
+            if self.channels.spec(name).wraps:
+                angles = np.concatenate([np.arctan2(s.targets[a:b, k], s.targets[a:b, k + 1])
+                                         for s in train.sorties for a, b in s.segments]).astype(np.float64)
+                centre = np.arctan2(np.sin(angles).mean(), np.cos(angles).mean())
+                deviation = np.rad2deg(np.remainder(angles - centre + np.pi, 2 * np.pi) - np.pi)
+                std[name] = float(np.sqrt(np.mean(deviation ** 2)))
+                k += 2
+                continue
+            if name in names:
+                std[name] = float(norm.feature_std[names.index(name)])
+            elif self.target_mode == "absolute":
+                std[name] = float(norm.target_std[k])
+            k += 1
+        return std
 
     def gather(self, split: str, window_ids: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """The batch ``(x, y)`` of the given window ids of a split (ids index :meth:`windows`)."""

@@ -33,11 +33,12 @@ from flexid.data.sortie import SortieWarning
 from flexid.data.sortie_file import read_sortie
 from flexid.data.windows import window_starts
 from flexid.errors import ConfigError, MissingChannelsError
-from flexid.evaluation.free_run import Feedback, StreamingLSTM, free_run, one_step, streaming_disagreement
+from flexid.evaluation.free_run import free_run, one_step, streaming_disagreement
 from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, skill
 from flexid.evaluation.predictors import LinearARX, Persistence
 from flexid.models.lstm import LSTMNet
 from flexid.training.module import IdentificationModule
+from flexid.training.rollout import Feedback, StreamingLSTM
 from flexid.training.run import load_checkpoint
 
 log = logging.getLogger(__name__)
@@ -367,7 +368,13 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     offsets = np.cumsum([0] + [len(s.time_s) for s in sorties])
     rows = torch.cat([s.rows for s in sorties])
     plans = [_plans(s, window, horizon, fs_hz, cfg) for s in sorties]
-    if isinstance(module.model, LSTMNet) and window > 1:
+    if isinstance(module.model, LSTMNet) and info["config"].get("loss") and str(cfg.lstm_state) == "auto":
+        # Trained by simulation error, the LSTM ran with its state carried from its burn-in
+        # window on (training.rollout.training_stepper): that is the model, and it is evaluated so.
+        predictors["network"] = StreamingLSTM(module.model)
+        notes.append("LSTM evaluated streaming, its state carried from row to row after a window from zero: the "
+                     "state handling it was trained with (loss=simulation)")
+    elif isinstance(module.model, LSTMNet) and window > 1:
         one_step_starts = np.concatenate([plan["one_step"][0] + offset for plan, offset in zip(plans, offsets)])
         longest = max([round(float(h) * fs_hz) for h in cfg.free_run.horizons_s] if horizon == 1 else [0])
         predictors["network"] = _lstm_network(module.model, str(cfg.lstm_state), rows,

@@ -42,7 +42,7 @@ from flexid.evaluation.predictors import LinearARX, Persistence
 from flexid.evaluation.report import channel_table, json_records, summary_table
 from flexid.online.multinet import switching_count
 from flexid.online.recursive import run_online
-from flexid.training.module import decode_outputs
+from flexid.training.rollout import decode_outputs
 
 log = logging.getLogger(__name__)
 

@@ -5,9 +5,16 @@ in; the module wraps it with the data's :class:`~flexid.data.normalization.Norma
 checkpoint holds weights and statistics together and predicts in physical units on its own.
 
 Metric keys are ``stage/metric/channel``: ``train/loss``, ``val/loss``, ``val/rmse/q_dps``,
-``val/rmse_norm/q_dps`` (RMSE over the channel's training std) and their mean over channels,
-``val/rmse_norm/mean``.
-Heading errors are wrapped to ±180° before squaring.
+``val/rmse_norm/q_dps`` (one-step RMSE over the channel's training std; heading's std is the
+RMS of its wrapped deviation from its circular mean) and their mean over every output,
+``val/rmse_norm/mean``. Each validation epoch also free-runs the validation sorties
+(``validation``: 1 s and 5 s by default) and logs ``val/rmse_norm_free_run_5s/mean`` and the
+like, so model selection can use what models are judged on. Heading errors are wrapped to ±180°
+before squaring.
+
+The loss is the one-step MSE on the normalised targets, or with ``loss`` a
+:class:`~flexid.training.rollout.SimulationLoss`, the simulation error of a rollout over the
+training samples' measured rows (``data.rollout_s``).
 """
 from __future__ import annotations
 
@@ -15,25 +22,15 @@ from dataclasses import replace
 from typing import Any, Callable, Sequence
 
 import lightning as L
+import numpy as np
 import torch
 from torch import nn
 
 from flexid.data.normalization import Normalizer
+from flexid.data.windows import window_starts
+from flexid.models.lstm import LSTMNet
 from flexid.training.levenberg_marquardt import LMSettings, fit_levenberg_marquardt
-
-
-def decode_outputs(targets: torch.Tensor, wrapping: Sequence[bool]) -> torch.Tensor:
-    """Physical targets (sin/cos pairs for wrapping channels) -> one column per output channel,
-    wrapping channels in degrees through atan2. Torch twin of ``ChannelSet.decode_targets``."""
-    columns, k = [], 0
-    for wraps in wrapping:
-        if wraps:
-            columns.append(torch.rad2deg(torch.atan2(targets[:, k], targets[:, k + 1])))
-            k += 2
-        else:
-            columns.append(targets[:, k])
-            k += 1
-    return torch.stack(columns, dim=1)
+from flexid.training.rollout import Feedback, SimulationLoss, StreamingLSTM, decode_outputs, free_run, simulation_error
 
 
 def wrapped_error_deg(error: torch.Tensor) -> torch.Tensor:
@@ -49,15 +46,22 @@ class IdentificationModule(L.LightningModule):
     on its batch (manual optimization): the same loss, MSE on the normalised targets, solved
     to second order; μ carries over from one step to the next and is saved in checkpoints.
     ``run_info`` is a plain dict (channel set, feature
-    and target names, window, sizes, config) saved in the checkpoint's hyper-parameters so a
-    run can be rebuilt from the checkpoint alone.
+    and target names, window, sizes, config, each output's training std) saved in the
+    checkpoint's hyper-parameters so a run can be rebuilt from the checkpoint alone.
+    ``window``: rows per sample (a rollout's first window). ``validation``: the free-run
+    checks of each validation epoch, ``{"horizons_s": [...], "start_every_s": s,
+    "max_trajectories": n}`` (None: none).
     """
 
     def __init__(self, model: nn.Module, normalizer: Normalizer, outputs: Sequence[str],
                  wrapping: Sequence[bool], optimizer: Callable[..., torch.optim.Optimizer],
                  scheduler: Callable[..., Any] | None = None, monitor: str = "val/loss",
-                 run_info: dict | None = None, levenberg_marquardt: LMSettings | None = None):
+                 run_info: dict | None = None, levenberg_marquardt: LMSettings | None = None,
+                 window: int = 1, loss: SimulationLoss | None = None, validation: dict | None = None):
         super().__init__()
+        self.window, self.simulation_loss, self.validation = int(window), loss, validation
+        self._feedback: Feedback | None = None
+        self._validation_rows = None
         self.levenberg_marquardt = levenberg_marquardt
         self.automatic_optimization = levenberg_marquardt is None
         self.lm_mu = levenberg_marquardt.mu if levenberg_marquardt else None
@@ -101,13 +105,16 @@ class IdentificationModule(L.LightningModule):
         loss = nn.functional.mse_loss(prediction, y)
         self.log(f"{stage}/loss", loss, on_step=stage == "train", on_epoch=True, prog_bar=True,
                  batch_size=x.shape[0], sync_dist=stage != "train")
-        with torch.no_grad():
-            error = self._channel_errors(x, prediction.detach(), y)
-            sums = self._sums.setdefault(stage, {"sq": torch.zeros(error.shape[1], dtype=torch.float64, device=error.device),
-                                                 "n": torch.zeros((), dtype=torch.float64, device=error.device)})
-            sums["sq"] += (error.double() ** 2).sum(dim=0)
-            sums["n"] += error.shape[0]
+        self._accumulate(stage, x, prediction.detach(), y)
         return loss
+
+    @torch.no_grad()
+    def _accumulate(self, stage: str, x: torch.Tensor, prediction: torch.Tensor, y: torch.Tensor) -> None:
+        error = self._channel_errors(x, prediction, y)
+        sums = self._sums.setdefault(stage, {"sq": torch.zeros(error.shape[1], dtype=torch.float64, device=error.device),
+                                             "n": torch.zeros((), dtype=torch.float64, device=error.device)})
+        sums["sq"] += (error.double() ** 2).sum(dim=0)
+        sums["n"] += error.shape[0]
 
     def _channel_errors(self, x: torch.Tensor, prediction: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """Prediction minus target per output channel, physical units, heading wrapped to ±180°.
@@ -144,30 +151,36 @@ class IdentificationModule(L.LightningModule):
             if scale is not None:
                 normalised.append(value / scale)
                 self.log(f"{stage}/rmse_norm/{name}", normalised[-1].float(), rank_zero_only=True)
-        self.log(f"{stage}/rmse_norm/mean", torch.stack(normalised).mean().float(),
-                 prog_bar=stage == "val", rank_zero_only=True)
+        if normalised:
+            self.log(f"{stage}/rmse_norm/mean", torch.stack(normalised).mean().float(),
+                     prog_bar=stage == "val", rank_zero_only=True)
 
     def _output_scales(self) -> list[float | None]:
-        """Training std of each output, for the dimensionless RMSE: of its current value where
-        it is also an input, else (absolute targets, e.g. task=coefficients) of the target
-        itself; None for heading, which enters as sin/cos and has no std in degrees."""
-        names, stds = self.normalizer.feature_names, self.normalizer.feature_std
-        targets = self.normalizer.target_names
-        absolute = self.normalizer.target_mode == "absolute"
-        scales = []
-        for name, wraps in zip(self.outputs, self.wrapping):
-            if wraps:
-                scales.append(None)
-            elif name in names:
-                scales.append(float(stds[names.index(name)]))
-            elif absolute and name in targets:
-                scales.append(float(self.normalizer.target_std[targets.index(name)]))
-            else:
-                scales.append(None)
-        return scales
+        """Each output's training std (the data module's ``output_std``, kept in ``run_info``);
+        None where the run does not record one."""
+        std = (self.hparams.get("run_info") or {}).get("output_std") or {}
+        return [std.get(name) for name in self.outputs]
+
+    @property
+    def feedback(self) -> Feedback:
+        """How predictions re-enter the inputs (built once the normalizer holds its statistics)."""
+        if self._feedback is None:
+            self._feedback = Feedback.of(self.normalizer, self.wrapping)
+        return self._feedback
+
+    def _simulation_step(self, batch) -> torch.Tensor:
+        x, y = batch
+        steps = self.simulation_loss.steps(self.current_epoch, x.shape[1] - self.window)
+        loss, first = simulation_error(self.model, x, self.window, steps, self.feedback)
+        self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True, batch_size=x.shape[0])
+        self.log("train/rollout_steps", float(steps), on_step=False, on_epoch=True, batch_size=x.shape[0])
+        self._accumulate("train", x[:, :self.window], first.detach(), y)
+        return loss
 
     def training_step(self, batch, batch_idx):
         if self.levenberg_marquardt is None:
+            if self.simulation_loss is not None:
+                return self._simulation_step(batch)
             return self._common_step(batch, "train")
         x, y = batch
         result = fit_levenberg_marquardt(self.model, x, y, replace(self.levenberg_marquardt, mu=self.lm_mu))
@@ -197,6 +210,89 @@ class IdentificationModule(L.LightningModule):
 
     def on_validation_epoch_end(self):
         self._log_channel_metrics("val")
+        if self.validation and not self.trainer.sanity_checking:
+            self._log_validation_free_run()
+
+    # ---- free-run of the validation sorties ------------------------------------------------------
+
+    def _validation_data(self, datamodule):
+        """The validation rows ``(rows, n_features)`` (normalised), their measured outputs in
+        physical units ``(rows, n_outputs)`` and segments; None where free-run does not apply
+        (an output that is not fed back, a horizon other than 1). Built once."""
+        if self._validation_rows is None:
+            if not self.feedback.feeds_every_target or datamodule.horizon != 1:
+                self._validation_rows = False
+                return None
+            rows, segments = datamodule.split_rows("validation")
+            with torch.no_grad():
+                state = self.feedback.fed_features
+                # every target is fed back, in target order: its feature columns are the measured states
+                measured = rows[:, state] * self.normalizer.feature_std[state] + self.normalizer.feature_mean[state]
+                measured = decode_outputs(measured, self.wrapping)
+            self._validation_rows = (rows, measured, segments)
+        return self._validation_rows or None
+
+    @torch.no_grad()
+    def free_run_rmse_norm(self, rows: torch.Tensor, measured: torch.Tensor, starts: np.ndarray,
+                           steps: np.ndarray | int) -> torch.Tensor:
+        """Free-run RMSE of each output over the trajectories from ``starts`` (``steps`` each),
+        over the output's training std; a diverged trajectory counts as an infinite error. An
+        LSTM carries its state from row to row (one step per prediction), as it is trained with
+        a simulation loss and as flexid-evaluate runs it where its check allows."""
+        predictor = StreamingLSTM(self.model) if isinstance(self.model, LSTMNet) else self.model
+        predicted = free_run(predictor, rows.to(self.device), starts, steps, self.window, self.feedback).double().cpu()
+        # rows past a trajectory's own length are clamped; its predictions there are NaN, unscored
+        rows_landed = torch.as_tensor(starts)[:, None] + self.window + torch.arange(predicted.shape[1])
+        truth = measured[rows_landed.clamp(max=len(measured) - 1)].double()
+        error = predicted - truth
+        wraps = torch.tensor(self.wrapping)
+        error[..., wraps] = torch.remainder(error[..., wraps] + 180.0, 360.0) - 180.0
+        scored = ~torch.isnan(predicted)  # NaN past a trajectory's own length
+        error[scored & ~torch.isfinite(error)] = float("inf")
+        error = torch.where(scored, error, torch.zeros_like(error))
+        scales = torch.tensor([s if s else float("nan") for s in self._output_scales()], dtype=torch.float64)
+        return torch.sqrt((error ** 2).sum(dim=(0, 1)) / scored.sum(dim=(0, 1))) / scales
+
+    @torch.no_grad()
+    def _log_validation_free_run(self) -> None:
+        data = self._validation_data(self.trainer.datamodule)
+        if data is None:
+            return
+        rows, measured, segments = data
+        fs_hz = self.trainer.datamodule.fs_hz
+        every = max(1, round(float(self.validation.get("start_every_s", 2.0)) * fs_hz))
+        cap = int(self.validation.get("max_trajectories", 256))
+        horizons = [float(h) for h in self.validation.get("horizons_s", (1.0, 5.0))]
+        for seconds in horizons:
+            steps = max(1, round(seconds * fs_hz))
+            starts = window_starts(segments, self.window, steps, every)
+            if len(starts) > cap:  # evenly spread over the sorties
+                starts = starts[np.linspace(0, len(starts) - 1, cap).round().astype(np.int64)]
+            if not len(starts):
+                continue
+            rmse_norm = self.free_run_rmse_norm(rows, measured, starts, steps)
+            key = f"val/rmse_norm_free_run_{seconds:g}s"
+            for name, value in zip(self.outputs, rmse_norm):
+                self.log(f"{key}/{name}", float(value), rank_zero_only=True)
+            mean = float(rmse_norm[~torch.isnan(rmse_norm)].mean())
+            self.log(f"{key}/mean", mean, prog_bar=seconds == max(horizons), rank_zero_only=True)
+
+    def segment_free_run(self, datamodule) -> dict[str, float] | None:
+        """Free-run over every whole validation segment (the stability check at the end of
+        training): RMSE over training std per output and ``mean``; None where free-run does not
+        apply."""
+        data = self._validation_data(datamodule)
+        if data is None:
+            return None
+        rows, measured, segments = data
+        long_enough = segments[segments[:, 1] - segments[:, 0] > self.window]
+        if not len(long_enough):
+            return None
+        rmse_norm = self.free_run_rmse_norm(rows, measured, long_enough[:, 0],
+                                            long_enough[:, 1] - long_enough[:, 0] - self.window)
+        result = {name: float(v) for name, v in zip(self.outputs, rmse_norm)}
+        result["mean"] = float(rmse_norm[~torch.isnan(rmse_norm)].mean())
+        return result
 
     def on_test_epoch_end(self):
         self._log_channel_metrics("test")

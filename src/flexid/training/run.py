@@ -3,10 +3,12 @@ from __future__ import annotations
 
 import inspect
 import logging
+import re
 from pathlib import Path
 from typing import Any
 
 import lightning as L
+import numpy as np
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
@@ -32,12 +34,16 @@ def build_module(cfg: DictConfig | dict, sizes: dict[str, int], normalizer: Norm
     accepted = inspect.signature(factory).parameters
     model = factory(**{k: v for k, v in sizes.items() if k in accepted})  # each model takes the sizes it needs
     optim = cfg.get("optim") or {}
+    validation = cfg.get("validation")
     return IdentificationModule(
         model=model, normalizer=normalizer, outputs=outputs, wrapping=wrapping,
         optimizer=instantiate(optim["optimizer"]) if "optimizer" in optim else torch.optim.Adam,
         scheduler=instantiate(optim["scheduler"]) if optim.get("scheduler") else None,
         monitor=optim.get("monitor", "val/loss"), run_info=run_info,
-        levenberg_marquardt=instantiate(optim["levenberg_marquardt"]) if optim.get("levenberg_marquardt") else None)
+        levenberg_marquardt=instantiate(optim["levenberg_marquardt"]) if optim.get("levenberg_marquardt") else None,
+        window=int(sizes.get("window", 1)), loss=instantiate(cfg.loss) if cfg.get("loss") else None,
+        validation=OmegaConf.to_container(validation, resolve=True) if isinstance(validation, DictConfig)
+        else validation)
 
 
 def _check_levenberg_marquardt(module: IdentificationModule, cfg: DictConfig, output_size: int) -> None:
@@ -46,6 +52,9 @@ def _check_levenberg_marquardt(module: IdentificationModule, cfg: DictConfig, ou
     settings = module.levenberg_marquardt
     if settings is None:
         return
+    if module.simulation_loss is not None:
+        raise ConfigError("optim=lm solves the one-step least-squares problem: use loss=one_step with it, or "
+                          "optim=adam with loss=simulation")
     if cfg.trainer.get("gradient_clip_val"):
         raise ConfigError("optim=lm takes whole Levenberg–Marquardt steps: trainer.gradient_clip_val must be null")
     n_params = sum(p.numel() for p in module.model.parameters() if p.requires_grad)
@@ -57,6 +66,30 @@ def _check_levenberg_marquardt(module: IdentificationModule, cfg: DictConfig, ou
             f"optim.levenberg_marquardt.max_jacobian_entries={settings.max_jacobian_entries:.3g} (an iteration costs "
             f"residuals x parameters^2 flops). Use fewer samples per batch, a smaller network (model=narx, "
             f"channels=rigid, a narrower model.hidden_sizes), or optim=adam")
+
+
+FREE_RUN_METRIC = re.compile(r"^val/rmse_norm_free_run_(?P<seconds>[0-9.]+)s/")
+
+
+def _check_optimized_metric(cfg: DictConfig, datamodule: SortieDataModule) -> None:
+    """A free-run metric as ``optimized_metric`` must be one that validation computes: its
+    horizon among ``validation.horizons_s``, and short enough for a validation segment."""
+    match = FREE_RUN_METRIC.match(str(cfg.optimized_metric))
+    if not match:
+        return
+    seconds = float(match["seconds"])
+    horizons = [float(h) for h in ((cfg.get("validation") or {}).get("horizons_s") or [])]
+    if seconds not in horizons:
+        raise ConfigError(f"optimized_metric={cfg.optimized_metric} is a {seconds:g}-s free-run, but validation "
+                          f"free-runs only {horizons} s (validation.horizons_s)")
+    _, segments = datamodule.split_rows("validation")
+    longest = int((segments[:, 1] - segments[:, 0]).max())
+    needed = datamodule.window + round(seconds * datamodule.fs_hz)
+    if needed > longest:
+        raise ConfigError(f"optimized_metric={cfg.optimized_metric}: a {seconds:g}-s free-run after a {datamodule.window}"
+                          f"-row window needs {needed} continuous validation rows, but the longest validation segment "
+                          f"holds {longest} ({longest / datamodule.fs_hz:.3g} s); pick a shorter horizon or longer "
+                          f"validation sorties")
 
 
 def _resolve_ckpt_path(cfg: DictConfig, run_dir: Path) -> str | None:
@@ -103,9 +136,12 @@ def train(cfg: DictConfig) -> dict[str, float]:
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     L.seed_everything(cfg.seed, workers=True)
-    datamodule: SortieDataModule = instantiate(cfg.data)
+    loss = instantiate(cfg.loss) if cfg.get("loss") else None
+    # A simulation loss rolls out over measured rows each training sample carries.
+    datamodule: SortieDataModule = instantiate(cfg.data, rollout_s=loss.horizon_s if loss else 0.0)
     ckpt_path = _resolve_ckpt_path(cfg, run_dir)
     datamodule.setup("fit")  # reads the sorties, checks them, fits the normalizer on training data
+    _check_optimized_metric(cfg, datamodule)
     channels = datamodule.channels
     run_info = {
         "config": OmegaConf.to_container(cfg, resolve=True),
@@ -115,6 +151,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
         "outputs": list(channels.outputs),
         "sizes": datamodule.sizes(),
         "target_mode": datamodule.target_mode,
+        "output_std": datamodule.output_std(),
         "fs_hz": datamodule.fs_hz,
         # Absolute: a run's config may name its data relative to wherever training started.
         "data_dir": str(Path(cfg.data.data_dir).resolve()),
@@ -137,10 +174,12 @@ def train(cfg: DictConfig) -> dict[str, float]:
     trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
 
     metrics = best_metrics.best or {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
+    best = getattr(trainer.checkpoint_callback, "best_model_path", "")
+    if trainer.is_global_zero and cfg.get("validation"):
+        metrics.update(_segment_check(load_checkpoint(best) if best else module, datamodule))
     for logger in loggers:
         logger.log_hyperparams(_flat_hparams(cfg), metrics={f"hparams/{k}": v for k, v in metrics.items()})
         logger.finalize("success")  # fit() closed the writer; log_hyperparams reopened it: flush and close
-    best = getattr(trainer.checkpoint_callback, "best_model_path", "")
     if trainer.is_global_zero:
         epochs = f"best epoch {best_metrics.epoch} of {trainer.current_epoch}" if best_metrics.best else \
             f"after {trainer.current_epoch} epoch(s)"
@@ -148,6 +187,27 @@ def train(cfg: DictConfig) -> dict[str, float]:
                             f"validation, {epochs} (by {cfg.optimized_metric})"))
         print(f"run folder: {run_dir}\nbest checkpoint: {best or '(none)'}")
     return metrics
+
+
+# A whole-segment free-run whose mean RMSE exceeds this many training stds has left the flight
+# envelope: persistence (the initial state held) scores about 1 on the default campaign.
+DIVERGED_RMSE_NORM = 10.0
+
+
+def _segment_check(module: IdentificationModule, datamodule: SortieDataModule) -> dict[str, float]:
+    """The stability check of the best checkpoint: free-run over every whole validation
+    segment, warned about in the log when it diverges (non-finite, or beyond
+    :data:`DIVERGED_RMSE_NORM`)."""
+    result = module.segment_free_run(datamodule)
+    if result is None:
+        return {}
+    mean = result["mean"]
+    if not np.isfinite(mean) or mean > DIVERGED_RMSE_NORM:
+        log.warning("!!! the best checkpoint's free-run DIVERGES over the whole validation segments (mean RMSE/std "
+                    "%.3g): its predictions fed back run away. Train by simulation error (loss=simulation) over a "
+                    "longer horizon (loss.horizon_s), or with absolute targets (data.target_mode=absolute: no "
+                    "integrator in the model)", mean)
+    return {f"val/rmse_norm_free_run_segment/{k}": v for k, v in result.items()}
 
 
 def metrics_table(metrics: dict[str, float], outputs, title: str) -> str:
@@ -161,6 +221,13 @@ def metrics_table(metrics: dict[str, float], outputs, title: str) -> str:
                          else f"  {name:<14} {rmse:>10.4g} {'':>9}")
     if "val/rmse_norm/mean" in metrics:
         lines.append(f"  {'mean':<14} {'':>10} {metrics['val/rmse_norm/mean']:>9.3f}")
+    free_runs = sorted((float(m["seconds"]), key) for key in metrics if (m := FREE_RUN_METRIC.match(key))
+                       and key.endswith("/mean"))
+    if free_runs:
+        lines.append("  free-run, mean RMSE/std: " + ", ".join(f"{s:g} s {metrics[k]:.3f}" for s, k in free_runs))
+    if "val/rmse_norm_free_run_segment/mean" in metrics:
+        lines.append(f"  free-run over whole validation segments, mean RMSE/std: "
+                     f"{metrics['val/rmse_norm_free_run_segment/mean']:.3g} (best checkpoint)")
     return "\n".join(lines)
 
 

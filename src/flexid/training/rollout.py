@@ -1,0 +1,309 @@
+"""The rollout: a model run on its own predictions. One piece of code serves training by
+simulation error (the loss back-propagates through it) and free-run evaluation (which calls it
+under ``torch.no_grad``).
+
+A rollout starts from a measured window (the initial condition) and then, step after step,
+feeds the predicted states back in place of the measured ones in the next row, while the
+measured controls (and wing signals, where the channel set feeds them) in that row still drive
+the model (SPEC §5). Many trajectories advance together as one batch: the Python loop runs over
+time steps, never over samples or trajectories.
+
+Shapes: a row is ``(batch, n_features)`` normalised; a window ``(batch, window, n_features)``;
+a prediction ``(batch, n_targets)`` normalised, as the network returns it.
+
+An LSTM trained on windows from a zero state must be re-run over the window for every
+prediction. Done naively, each step would run ``window`` recurrent steps; the
+:class:`LSTMPipeline` instead keeps ``window`` recurrences in flight per trajectory, one started
+at each of the last ``window`` rows, and advances them all by one row per step: the same
+arithmetic, in one batched recurrent step instead of ``window`` sequential ones.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from flexid.data.normalization import Normalizer
+from flexid.errors import ConfigError
+from flexid.models.lstm import LSTMNet
+
+
+def decode_outputs(targets: torch.Tensor, wrapping: Sequence[bool]) -> torch.Tensor:
+    """Physical targets (sin/cos pairs for wrapping channels) -> one column per output channel,
+    wrapping channels in degrees through atan2. Torch twin of ``ChannelSet.decode_targets``."""
+    columns, k = [], 0
+    for wraps in wrapping:
+        if wraps:
+            columns.append(torch.rad2deg(torch.atan2(targets[:, k], targets[:, k + 1])))
+            k += 2
+        else:
+            columns.append(targets[:, k])
+            k += 1
+    return torch.stack(columns, dim=1)
+
+
+class Feedback:
+    """Turns normalised predictions into physical outputs and into the next input row.
+
+    ``target_feature_index[j]``: the feature column of target ``j`` (-1: not an input, not fed
+    back). ``wrapping``: per output, whether it is a (sin, cos) pair; a predicted pair is put
+    back on the unit circle before it re-enters as an input.
+    """
+
+    def __init__(self, normalizer: Normalizer, target_feature_index: Sequence[int], wrapping: Sequence[bool]):
+        self.normalizer, self.wrapping = normalizer, tuple(wrapping)
+        self.target_feature_index = tuple(int(i) for i in target_feature_index)
+        index = torch.as_tensor(list(target_feature_index), dtype=torch.long)
+        self.fed_targets = torch.nonzero(index >= 0).flatten()
+        self.fed_features = index[self.fed_targets]
+        self.fed_mean = normalizer.feature_mean[self.fed_features]
+        self.fed_std = normalizer.feature_std[self.fed_features]
+        # (sin, cos) target columns of the wrapping outputs, as positions among the fed targets
+        sines, k = [], 0
+        for wraps in self.wrapping:
+            if wraps:
+                sines.append(k)
+            k += 2 if wraps else 1
+        position = {int(t): i for i, t in enumerate(self.fed_targets)}
+        fed_pairs = [(position[s], position[s + 1]) for s in sines if s in position and s + 1 in position]
+        self.fed_sines = torch.as_tensor([a for a, _ in fed_pairs], dtype=torch.long)
+        self.fed_cosines = torch.as_tensor([b for _, b in fed_pairs], dtype=torch.long)
+
+    @classmethod
+    def of(cls, normalizer: Normalizer, wrapping: Sequence[bool]) -> "Feedback":
+        """Each target fed back into the feature column of the same name, as the data module
+        builds them (``state_features``)."""
+        features = list(normalizer.feature_names)
+        return cls(normalizer, [features.index(n) if n in features else -1 for n in normalizer.target_names], wrapping)
+
+    @property
+    def feeds_every_target(self) -> bool:
+        return -1 not in self.target_feature_index
+
+    def absolute(self, last_row: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """Physical targets (sin, cos pairs kept) from normalised predictions ``y``; ``last_row``
+        is the window's last normalised row (increment mode adds its state)."""
+        return self.normalizer.absolute_targets(last_row[:, None, :], y)
+
+    def outputs(self, absolute: torch.Tensor) -> torch.Tensor:
+        """One column per output, heading in degrees; any leading dimensions."""
+        flat = absolute.reshape(-1, absolute.shape[-1])
+        return decode_outputs(flat, self.wrapping).reshape(*absolute.shape[:-1], -1)
+
+    def fed_states(self, absolute: torch.Tensor) -> torch.Tensor:
+        """The normalised state columns a prediction puts into the next row, ``(batch, n_fed)``
+        in the order of ``fed_features``; (sin, cos) pairs on the unit circle first. Out of
+        place, so autograd runs through it."""
+        states = absolute[:, self.fed_targets]
+        if len(self.fed_sines):
+            radius = torch.hypot(states[:, self.fed_sines], states[:, self.fed_cosines]).clamp_min(1e-12)
+            scale = torch.ones_like(states)
+            scale[:, self.fed_sines] = radius
+            scale[:, self.fed_cosines] = radius
+            states = states / scale
+        return (states - self.fed_mean) / self.fed_std
+
+    def next_row(self, measured_row: torch.Tensor, absolute: torch.Tensor) -> torch.Tensor:
+        """The measured row with its state columns replaced by the (normalised) predictions."""
+        return measured_row.index_copy(1, self.fed_features, self.fed_states(absolute))
+
+
+class WindowStepper:
+    """Any predictor: keeps each trajectory's last ``window`` rows and evaluates the window."""
+
+    def __init__(self, predictor: nn.Module):
+        self.predictor = predictor
+
+    def start(self, windows: torch.Tensor) -> None:
+        self.windows = windows.clone()
+
+    def predict(self) -> torch.Tensor:
+        return self.predictor(self.windows)
+
+    def push(self, row: torch.Tensor) -> None:
+        self.windows = torch.cat([self.windows[:, 1:], row[:, None]], dim=1)
+
+
+class LSTMPipeline:
+    """An :class:`~flexid.models.lstm.LSTMNet` in free-run at one batched recurrent step per row.
+
+    For ``B`` trajectories it holds ``B × window`` recurrences: slot ``k`` of a trajectory is
+    the recurrence that started (from zero) at the latest row whose index is ``k`` modulo
+    ``window``. Each new row resets the slot that starts there, then advances every slot by that
+    row; the slot that started ``window − 1`` rows earlier has then seen exactly one window, and
+    its top hidden state gives the prediction, as :meth:`LSTMNet.forward` of that window would.
+    """
+
+    def __init__(self, net: LSTMNet, window: int):
+        self.net, self.window = net, window
+
+    def start(self, windows: torch.Tensor) -> None:
+        self.batch = windows.shape[0]
+        shape = (self.net.num_layers, self.batch * self.window, self.net.hidden_size)
+        self.h, self.c = windows.new_zeros(shape), windows.new_zeros(shape)
+        self.rows_seen = 0
+        for k in range(self.window):
+            self.push(windows[:, k])
+
+    def push(self, row: torch.Tensor) -> None:
+        slot = self.rows_seen % self.window
+        for state in (self.h, self.c):  # the recurrence starting at this row starts from zero
+            state.view(state.shape[0], self.batch, self.window, -1)[:, :, slot] = 0.0
+        self.h, self.c = self.net.step(row.repeat_interleave(self.window, dim=0), (self.h, self.c))
+        self.rows_seen += 1
+
+    def predict(self) -> torch.Tensor:
+        complete = self.rows_seen % self.window  # the slot that started window rows ago
+        top = self.h[-1].view(self.batch, self.window, -1)[:, complete]
+        return self.net.head(top)
+
+
+class StreamingLSTM(nn.Module):
+    """An :class:`~flexid.models.lstm.LSTMNet` evaluated with its state carried from row to row,
+    instead of re-run from a zero state over each window: one recurrent step per prediction
+    rather than ``window``. Each run of predictions starts with one window from zero, exactly as
+    trained; later predictions also remember rows older than the window. Wherever the trained
+    network has forgotten those (its forget gates decay the state over the window) it is the
+    same model, and :func:`streaming_disagreement` measures that on the data before
+    ``flexid-evaluate`` uses it."""
+
+    def __init__(self, net: LSTMNet):
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class StreamingStepper:
+    """Free-run of a :class:`StreamingLSTM`: the measured window from zero, then one step per row."""
+
+    def __init__(self, net: LSTMNet):
+        self.net = net
+
+    def start(self, windows: torch.Tensor) -> None:
+        shape = (self.net.num_layers, windows.shape[0], self.net.hidden_size)
+        state = (windows.new_zeros(shape), windows.new_zeros(shape))
+        for k in range(windows.shape[1]):
+            state = self.net.step(windows[:, k], state)
+        self.h, self.c = state
+
+    def push(self, row: torch.Tensor) -> None:
+        self.h, self.c = self.net.step(row, (self.h, self.c))
+
+    def predict(self) -> torch.Tensor:
+        return self.net.head(self.h[-1])
+
+
+def stepper_for(predictor: nn.Module, window: int):
+    if isinstance(predictor, StreamingLSTM):
+        return StreamingStepper(predictor.net)
+    if isinstance(predictor, LSTMNet) and window > 1:
+        return LSTMPipeline(predictor, window)
+    return WindowStepper(predictor)
+
+
+def rollout(stepper, feedback: Feedback, windows: torch.Tensor, measured_row: Callable[[int], torch.Tensor],
+            n_steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Run ``n_steps`` predictions from the measured ``windows``, each fed back into the next row.
+
+    ``measured_row(k)`` is the measured row that prediction ``k`` lands on (its controls drive
+    prediction ``k + 1``; its states are replaced by prediction ``k``). Returns the normalised
+    predictions and the physical targets (sin, cos kept), each ``(n_steps, batch, n_targets)``.
+    """
+    stepper.start(windows)
+    last = windows[:, -1]
+    predictions, absolutes = [], []
+    for k in range(n_steps):
+        prediction = stepper.predict()
+        absolute = feedback.absolute(last, prediction)
+        predictions.append(prediction)
+        absolutes.append(absolute)
+        if k + 1 < n_steps:
+            last = feedback.next_row(measured_row(k), absolute)
+            stepper.push(last)
+    return torch.stack(predictions), torch.stack(absolutes)
+
+
+def windows_at(rows: torch.Tensor, starts: torch.Tensor, window: int) -> torch.Tensor:
+    """The windows of ``rows`` that start at ``starts``: ``(len(starts), window, n_features)``."""
+    return rows[starts[:, None] + torch.arange(window)]
+
+
+def free_run(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, steps: np.ndarray | int,
+             window: int, feedback: Feedback) -> np.ndarray:
+    """Free-run trajectories from measured windows at ``starts`` (call it under ``torch.no_grad``
+    unless a loss back-propagates through it).
+
+    Trajectory ``b`` predicts rows ``starts[b] + window + k`` for ``k < steps[b]``. Returns
+    ``(len(starts), max(steps), n_outputs)``, NaN past each trajectory's own length.
+    """
+    starts = torch.as_tensor(np.asarray(starts), dtype=torch.long)
+    steps = np.array(np.broadcast_to(np.asarray(steps, dtype=np.int64), (len(starts),)))
+    n_steps = int(steps.max()) if len(starts) else 0
+    if n_steps == 0:
+        return np.full((len(starts), 0, len(feedback.wrapping)), np.nan)
+    last_row_index = len(rows) - 1
+    next_rows = starts + window
+    # Finished trajectories read a clamped row: their further predictions are dropped.
+    _, absolute = rollout(stepper_for(predictor, window), feedback, windows_at(rows, starts, window),
+                          lambda k: rows.index_select(0, torch.clamp(next_rows + k, max=last_row_index)), n_steps)
+    out = feedback.outputs(absolute.transpose(0, 1))
+    ended = torch.arange(n_steps)[None, :] >= torch.as_tensor(steps)[:, None]
+    out[ended] = float("nan")
+    return out
+
+
+@dataclass(frozen=True)
+class SimulationLoss:
+    """Simulation-error (multi-step, output-error) training (``loss=simulation``).
+
+    Each training sample is rolled out from its measured window for ``n`` steps, every
+    prediction fed back (:func:`rollout`), and the loss is the mean squared error of the
+    fed-back states against the measured ones over all ``n`` steps, in the inputs' normalised
+    units (so each output counts by its error over its own spread, as NRMSE scores it).
+    Back-propagation runs through the whole rollout. ``n`` grows over the first
+    ``curriculum_epochs`` epochs geometrically from 1 step to ``horizon_s`` (0: the full
+    horizon from the first epoch), so the model first learns the step, then to stay on course.
+    """
+
+    horizon_s: float = 2.0
+    curriculum_epochs: int = 4
+
+    def __post_init__(self):
+        if isinstance(self.horizon_s, bool) or not isinstance(self.horizon_s, (int, float)) or self.horizon_s <= 0:
+            raise ConfigError(f"loss.horizon_s must be a positive number of seconds, got {self.horizon_s!r}")
+        if isinstance(self.curriculum_epochs, bool) or not isinstance(self.curriculum_epochs, int) \
+                or self.curriculum_epochs < 0:
+            raise ConfigError(f"loss.curriculum_epochs must be a whole number >= 0, got {self.curriculum_epochs!r}")
+
+    def steps(self, epoch: int, max_steps: int) -> int:
+        """Rollout steps at ``epoch``: 1 at the first, ``max_steps`` from epoch
+        ``curriculum_epochs - 1`` on, geometric in between."""
+        if self.curriculum_epochs <= 1 or max_steps <= 1:
+            return max_steps
+        fraction = min(1.0, epoch / (self.curriculum_epochs - 1))
+        return max(1, min(max_steps, round(max_steps ** fraction)))
+
+
+def training_stepper(model: nn.Module):
+    """How a rollout steps ``model`` in training: an LSTM from a zero state over the measured
+    window (its burn-in), then one recurrent step per row, the state carried (evaluated the same
+    way by flexid-evaluate); any other model re-reads its window at every step."""
+    return StreamingStepper(model) if isinstance(model, LSTMNet) else WindowStepper(model)
+
+
+def simulation_error(model: nn.Module, sequences: torch.Tensor, window: int, steps: int,
+                     feedback: Feedback) -> tuple[torch.Tensor, torch.Tensor]:
+    """The simulation-error loss of ``sequences`` ``(batch, window + n, n_features)`` (a measured
+    window, then the ``n >= steps`` rows a rollout lands on) over ``steps`` steps, and the
+    first step's normalised prediction ``(batch, n_targets)`` (the one-step prediction)."""
+    measured = sequences[:, window:window + steps]
+    predictions, absolutes = rollout(training_stepper(model), feedback, sequences[:, :window],
+                                     lambda k: measured[:, k], steps)
+    fed = feedback.fed_states(absolutes.flatten(0, 1)).view(steps, len(sequences), -1)
+    truth = measured[..., feedback.fed_features].transpose(0, 1)
+    return nn.functional.mse_loss(fed, truth), predictions[0]

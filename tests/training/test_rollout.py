@@ -1,0 +1,154 @@
+"""The rollout and the simulation-error loss: gradients through the rollout are exact, the
+curriculum grows as stated, and on a known nonlinear system (a driven pendulum measured with
+noise, built here) training by simulation error recovers a model that free-runs accurately where
+one-step training does not."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from flexid.data.normalization import Normalizer
+from flexid.errors import ConfigError
+from flexid.models.ffnn import FFNN
+from flexid.training.rollout import Feedback, SimulationLoss, free_run, simulation_error, windows_at
+
+
+def increment_normalizer(mean, std, increment_std) -> Normalizer:
+    """Features (u, x1, x2) with the given statistics; targets x1, x2 as increments."""
+    norm = Normalizer(3, 2, ["u", "x1", "x2"], ["x1", "x2"], target_mode="increment").double()
+    norm.feature_mean[:], norm.feature_std[:] = torch.tensor(mean), torch.tensor(std)
+    norm.target_std[:] = torch.tensor(increment_std)
+    norm.target_source = torch.tensor([1, 2])
+    return norm
+
+
+def test_the_simulation_loss_gradient_matches_finite_differences():
+    torch.manual_seed(0)
+    norm = increment_normalizer([0.1, -0.2, 0.3], [1.5, 0.7, 2.0], [0.05, 0.2])
+    feedback = Feedback.of(norm, [False, False])
+    model = FFNN(3, 2, 2, hidden_sizes=(6,)).double()
+    sequences = torch.randn(4, 2 + 7, 3, dtype=torch.float64)
+    loss, _ = simulation_error(model, sequences, 2, 7, feedback)
+    gradients = torch.autograd.grad(loss, list(model.parameters()))
+    eps = 1e-6
+    for parameter, gradient in zip(model.parameters(), gradients):
+        flat, grad = parameter.data.view(-1), gradient.view(-1)
+        for i in range(0, flat.numel(), max(1, flat.numel() // 5)):
+            kept = flat[i].item()
+            flat[i] = kept + eps
+            up = simulation_error(model, sequences, 2, 7, feedback)[0].item()
+            flat[i] = kept - eps
+            down = simulation_error(model, sequences, 2, 7, feedback)[0].item()
+            flat[i] = kept
+            assert (up - down) / (2 * eps) == pytest.approx(grad[i].item(), rel=1e-5, abs=1e-9)
+
+
+def test_one_rollout_step_is_the_one_step_error_in_the_inputs_units():
+    torch.manual_seed(1)
+    norm = increment_normalizer([0.0, 1.0, -1.0], [1.0, 2.0, 0.5], [0.1, 0.3])
+    feedback = Feedback.of(norm, [False, False])
+    model = FFNN(3, 1, 2, hidden_sizes=(4,)).double()
+    sequences = torch.randn(5, 2, 3, dtype=torch.float64)
+    loss, first = simulation_error(model, sequences, 1, 1, feedback)
+    torch.testing.assert_close(first, model(sequences[:, :1]))
+    predicted = norm.absolute_targets(sequences[:, :1], first)  # the next state, physical
+    truth = sequences[:, 1, 1:] * norm.feature_std[1:] + norm.feature_mean[1:]
+    expected = (((predicted - truth) / norm.feature_std[1:]) ** 2).mean()
+    torch.testing.assert_close(loss, expected)
+
+
+def test_the_curriculum_grows_from_one_step_to_the_horizon():
+    loss = SimulationLoss(horizon_s=2.0, curriculum_epochs=4)
+    steps = [loss.steps(epoch, 200) for epoch in range(6)]
+    assert steps[0] == 1 and steps[3:] == [200, 200, 200] and steps == sorted(steps)
+    assert SimulationLoss(curriculum_epochs=0).steps(0, 200) == 200
+    with pytest.raises(ConfigError, match="loss.horizon_s"):
+        SimulationLoss(horizon_s=0)
+    with pytest.raises(ConfigError, match="loss.curriculum_epochs"):
+        SimulationLoss(curriculum_epochs=-1)
+
+
+# ---- a known nonlinear system ------------------------------------------------------------------
+
+DT_S, OMEGA_RPS, ZETA = 0.02, 2 * np.pi * 0.8, 0.3
+GAIN = 0.25 * OMEGA_RPS ** 2  # 0.25 rad of swing per unit of input at rest: sin(x1) is far from linear
+NOISE = 0.1  # sensor noise σ, as a fraction of each state's std
+
+
+def pendulum(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A damped pendulum driven by a piecewise-constant input, Euler-stepped at 50 Hz:
+    x1' = x2, x2' = -ω² sin x1 - 2ζω x2 + g u. Returns the input ``(n,)`` and the states ``(n, 2)``."""
+    u = np.repeat(np.random.default_rng(seed).normal(0, 1, n // 25 + 1), 25)[:n]
+    x = np.zeros((n, 2))
+    for t in range(n - 1):
+        x[t + 1] = x[t, 0] + DT_S * x[t, 1], x[t, 1] + DT_S * (-OMEGA_RPS ** 2 * np.sin(x[t, 0])
+                                                                 - 2 * ZETA * OMEGA_RPS * x[t, 1] + GAIN * u[t])
+    return u, x
+
+
+def test_simulation_error_training_recovers_a_nonlinear_system_that_one_step_training_does_not():
+    rng = np.random.default_rng(0)
+    (u, x), (u_test, x_test) = pendulum(6000, 1), pendulum(3000, 2)
+    noise = NOISE * x.std(axis=0)
+    measure = lambda states: states + rng.normal(size=states.shape) * noise  # noqa: E731
+    features = np.c_[u, measure(x)].astype(np.float32)
+    increments = features[1:, 1:] - features[:-1, 1:]
+    norm = Normalizer.fit([features], [increments], feature_names=["u", "x1", "x2"], target_names=["x1", "x2"],
+                          target_mode="increment", target_source=[1, 2])
+    rows = norm.normalize_inputs(torch.from_numpy(features))
+    test_rows = norm.normalize_inputs(torch.from_numpy(np.c_[u_test, measure(x_test)].astype(np.float32)))
+    feedback = Feedback.of(norm, [False, False])
+    window, horizon = 2, 25
+
+    def train(steps: int) -> FFNN:
+        torch.manual_seed(0)
+        model = FFNN(3, window, 2, hidden_sizes=(32, 32))
+        optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+        starts = np.arange(len(rows) - window - horizon)
+        for iteration in range(300):
+            batch = windows_at(rows, torch.as_tensor(rng.choice(starts, 256)), window + horizon)
+            n = max(1, round(steps ** min(1.0, iteration / 150)))  # the curriculum, as SimulationLoss grows it
+            loss, _ = simulation_error(model, batch, window, n, feedback)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        return model
+
+    def free_run_nrmse(model) -> np.ndarray:
+        """Free-run over the whole held-out record, against the true (noise-free) state."""
+        with torch.no_grad():
+            predicted = free_run(model, test_rows, np.array([0]), len(test_rows) - window, window, feedback)[0]
+        return np.sqrt(np.mean((predicted.numpy() - x_test[window:]) ** 2, axis=0)) / x_test.std(axis=0)
+
+    one_step, simulation = free_run_nrmse(train(1)), free_run_nrmse(train(horizon))
+    # The sensors are off the true state by NOISE (in NRMSE). A model that has learnt the
+    # dynamics, not the noise, tracks the true state better than the sensors over the whole
+    # record; one-step training on noisy regressors (equation error) is biased and does worse.
+    assert np.isfinite(simulation).all() and (simulation < NOISE).all(), simulation
+    assert (one_step > NOISE).all() and (one_step > 2 * simulation).all(), (one_step, simulation)
+
+
+@pytest.mark.parametrize("activation", ["tanh", "linear"])
+def test_an_lstm_rolls_out_from_its_burn_in_window_with_its_state_carried(activation):
+    """Its first prediction is the window-to-one model's; each later one is one recurrent step
+    on the fed-back row, the state never reset (how the evaluation then streams it)."""
+    torch.manual_seed(2)
+    from flexid.models.lstm import LSTMNet
+
+    norm = increment_normalizer([0.0, 0.5, -0.5], [1.0, 2.0, 0.5], [0.1, 0.3])
+    feedback = Feedback.of(norm, [False, False])
+    net = LSTMNet(3, 6, 2, hidden_size=5, num_layers=2, activation=activation).double()
+    sequences = torch.randn(3, 6 + 4, 3, dtype=torch.float64)
+    loss, first = simulation_error(net, sequences, 6, 4, feedback)
+    torch.testing.assert_close(first, net(sequences[:, :6]))
+    state = (torch.zeros(2, 3, 5, dtype=torch.float64),) * 2
+    for t in range(6):
+        state = net.step(sequences[:, t], state)
+    errors, row = [], None
+    for k in range(4):
+        absolute = feedback.absolute(sequences[:, 5] if k == 0 else row, net.head(state[0][-1]))
+        errors.append(feedback.fed_states(absolute) - sequences[:, 6 + k, 1:])
+        row = feedback.next_row(sequences[:, 6 + k], absolute)
+        state = net.step(row, state)
+    torch.testing.assert_close(loss, (torch.stack(errors) ** 2).mean())
