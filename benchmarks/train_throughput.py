@@ -17,7 +17,8 @@ and batch size it times, per batch, after a warm-up:
 Then the FFNN's ceiling: FLOPs per sample (2 * sum(in * out) forward, about as much again for
 the weight gradients and for the input gradients of all layers but the first)
 over the float32 matmul rate measured here, for one large ``torch.mm`` and for the FFNN's own
-layer shapes, and the full step's fraction of it. Figures swing with machine load (torch's
+layer shapes, and the full step's fraction of it. Last, the LSTM's loss targets per second
+trained window-to-one against sequence training (``loss=sequence``). Figures swing with machine load (torch's
 parallel kernels suffer most on a busy machine): compare figures from one run. Nothing asserted.
 """
 from __future__ import annotations
@@ -185,6 +186,44 @@ def ffnn_ceiling(batch_size: int, full_step_s: float, sizes=(48, 75, 150, 14)) -
           f"ceiling, {achieved * per_sample / own:.1%} of the layer-shape ceiling")
 
 
+def lstm_loss_targets(window: int = 50, horizon_rows: int = 200, batch_size: int = 64, n: int = 3) -> None:
+    """Loss targets per second of the LSTM 2 x 200 (tanh) trained window-to-one (each target a
+    whole window from a zero state) against sequence training (loss=sequence: one burn-in
+    window, then a target after every one of ``horizon_rows`` rows), forward + backward + Adam
+    step on batches already in memory."""
+    from flexid.data.normalization import Normalizer
+    from flexid.models.lstm import LSTMNet
+    from flexid.training.rollout import Feedback, sequence_error
+
+    names = [f"f{i}" for i in range(48)]
+    norm = Normalizer(48, 14, names, names[5:19], target_mode="increment")
+    norm.target_source = torch.arange(5, 19)
+    feedback = Feedback.of(norm, [False] * 14)
+    net = LSTMNet(48, window, 14, hidden_size=200, num_layers=2)
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
+    windows, y = torch.randn(batch_size, window, 48), torch.randn(batch_size, 14)
+    sequences = torch.randn(batch_size, window + horizon_rows, 48)
+
+    def window_to_one():
+        optimizer.zero_grad()
+        torch.nn.functional.mse_loss(net(windows), y).backward()
+        optimizer.step()
+
+    def sequence():
+        optimizer.zero_grad()
+        sequence_error(net, sequences, window, norm, feedback)[0].backward()
+        optimizer.step()
+
+    rates = {}
+    for label, run, targets in (("window-to-one", window_to_one, batch_size),
+                                ("sequence", sequence, batch_size * horizon_rows)):
+        seconds = seconds_per_batch(run, n, warmup=1)
+        rates[label] = targets / seconds
+        print(f"  {label:<14} batch {batch_size:>3} x {targets // batch_size:>3} targets: {seconds * 1e3:9.1f} ms/batch, "
+              f"{rates[label]:11,.0f} targets/s")
+    print(f"  sequence training: {rates['sequence'] / rates['window-to-one']:.1f}x the targets per second")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
@@ -214,6 +253,10 @@ def main() -> None:
     print("\nFFNN arithmetic ceiling (float32 matmul FLOP/s measured now)")
     for batch_size in args.batch_sizes:
         ffnn_ceiling(batch_size, results[NETWORKS[0][0], batch_size]["full step"])
+    if not args.ffnn_only:
+        print("\nLSTM 2x200 tanh, window 50: loss targets per second, window-to-one against loss=sequence "
+              "(burn-in 50 rows, then 200 rows)")
+        lstm_loss_targets()
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from flexid.data.normalization import Normalizer
 from flexid.errors import ConfigError
@@ -152,3 +153,27 @@ def test_an_lstm_rolls_out_from_its_burn_in_window_with_its_state_carried(activa
         row = feedback.next_row(sequences[:, 6 + k], absolute)
         state = net.step(row, state)
     torch.testing.assert_close(loss, (torch.stack(errors) ** 2).mean())
+
+
+def test_sequence_training_gives_on_its_burn_in_row_the_window_to_one_loss():
+    torch.manual_seed(3)
+    from flexid.models.lstm import LSTMNet
+    from flexid.training.rollout import sequence_error
+
+    norm = increment_normalizer([0.0, 0.5, -0.5], [1.0, 2.0, 0.5], [0.1, 0.3])
+    norm.target_mean[:] = torch.tensor([0.01, -0.02], dtype=torch.float64)
+    feedback = Feedback.of(norm, [False, False])
+    net = LSTMNet(3, 6, 2, hidden_size=5, num_layers=2).double()
+    sequences = torch.randn(4, 6 + 5, 3, dtype=torch.float64)
+    loss, first = sequence_error(net, sequences, 6, norm, feedback)
+    physical = sequences[..., 1:] * norm.feature_std[1:] + norm.feature_mean[1:]
+    target = (physical[:, 1:] - physical[:, :-1] - norm.target_mean) / norm.target_std  # after each row
+
+    def window_to_one(rows: int) -> torch.Tensor:
+        """The window-to-one loss of the prefix of ``rows`` rows, re-run from a zero state."""
+        return nn.functional.mse_loss(net(sequences[:, :rows]), target[:, rows - 1])
+
+    torch.testing.assert_close(first, net(sequences[:, :6]))
+    # the burn-in's last row: exactly the window-to-one loss; every later row: that of its prefix
+    per_row = torch.stack([window_to_one(rows) for rows in range(6, 11)])
+    torch.testing.assert_close(loss, per_row.mean())

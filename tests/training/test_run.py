@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from torch import nn
 from hydra import compose, initialize_config_module
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
@@ -225,7 +226,7 @@ def test_the_simulation_loss_trains_through_the_rollout_and_selects_by_free_run(
     metrics, module = train_in_process(tmp_path / "run", campaign, "debug=fast", "loss=simulation", "loss.horizon_s=0.3",
                                        "validation.horizons_s=[0.1,0.5]",
                                        "optimized_metric=val/rmse_norm_free_run_0.5s/mean")
-    assert module.simulation_loss.horizon_s == 0.3 and module.trainer.datamodule.rollout_rows == 30
+    assert module.loss.horizon_s == 0.3 and module.trainer.datamodule.rollout_rows == 30
     x, _ = next(iter(module.trainer.datamodule.train_dataloader()))
     assert x.shape[1] == 1 + 30  # each sample: its window and the 30 measured rows of its rollout
     outputs = load_channel_set("eolo").outputs
@@ -254,6 +255,27 @@ def test_an_lstm_trained_by_simulation_error_is_evaluated_with_the_state_handlin
     assert any("the state handling it was trained with" in note for note in evaluation.notes)
     network = evaluation.metrics[(evaluation.metrics.predictor == "network") & (evaluation.metrics.channel != "mean")]
     assert np.isfinite(network.rmse).all()
+
+
+def test_an_lstm_trains_on_sequences_whose_targets_are_the_data_modules(campaign, tmp_path):
+    from flexid.training.rollout import sequence_error
+
+    metrics, module = train_in_process(tmp_path / "run", campaign, "debug=fast", "model=lstm", "model.hidden_size=8",
+                                       "model.num_layers=1", "data.window=4", "loss=sequence", "loss.horizon_s=0.2",
+                                       "validation.horizons_s=[0.1,0.5]",
+                                       "optimized_metric=val/rmse_norm_free_run_0.5s/mean")
+    assert np.isfinite(metrics["val/rmse_norm_free_run_0.5s/mean"]) and np.isfinite(metrics["val/loss"])
+    x, y = next(iter(module.trainer.datamodule.train_dataloader()))
+    assert x.shape[1] == 4 + 20
+    # the loss's first target, read off the rows, is the data module's own one-step target
+    module.eval()
+    with torch.no_grad():
+        _, first = sequence_error(module.model, x, 4, module.normalizer, module.feedback)
+        by_rows = nn.functional.mse_loss(first, y)
+        assert by_rows == pytest.approx(float(nn.functional.mse_loss(module.model(x[:, :4]), y)), rel=1e-5)
+        physical = module.normalizer.denormalize_inputs(x)[..., list(module.feedback.fed_features)]
+        target = (physical[:, 4] - physical[:, 3] - module.normalizer.target_mean) / module.normalizer.target_std
+        torch.testing.assert_close(target, y, rtol=1e-4, atol=1e-4)
 
 
 def test_validation_free_run_is_the_evaluations_free_run_on_the_validation_sortie(trained, campaign):
@@ -351,6 +373,8 @@ BAD_SETTINGS = {
     "a free-run metric validation does not compute": (["optimized_metric=val/rmse_norm_free_run_3s/mean"],
                                                       "validation free-runs only [1.0, 5.0] s"),
     "a free-run longer than the validation segments": (["loss=simulation"], "needs 501 continuous validation rows"),
+    "sequence training of a fixed-window model": (["loss=sequence", "optimized_metric=val/rmse_norm/mean"],
+                                                  "loss=sequence trains a recurrent model"),
 }
 
 

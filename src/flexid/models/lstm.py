@@ -83,10 +83,17 @@ class LSTMNet(nn.Module):
         self.head = nn.Linear(hidden_size, output_size)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self._hidden(x)[:, -1])
+
+    def sequence(self, x: torch.Tensor) -> torch.Tensor:
+        """The prediction after every row of ``x``, from a zero state, the state carried:
+        ``(batch, rows, input_size) -> (batch, rows, output_size)``; its last row is
+        :meth:`forward` of ``x``."""
+        return self.head(self._hidden(x))
+
+    def _hidden(self, x: torch.Tensor) -> torch.Tensor:
         sequence = self.lstm(x)
-        if isinstance(sequence, tuple):  # nn.LSTM returns (output, (h, c))
-            sequence = sequence[0]
-        return self.head(sequence[:, -1])
+        return sequence[0] if isinstance(sequence, tuple) else sequence  # nn.LSTM: (output, (h, c))
 
     @property
     def num_layers(self) -> int:

@@ -12,9 +12,11 @@ RMS of its wrapped deviation from its circular mean) and their mean over every o
 like, so model selection can use what models are judged on. Heading errors are wrapped to ±180°
 before squaring.
 
-The loss is the one-step MSE on the normalised targets, or with ``loss`` a
+The loss is the one-step MSE on the normalised targets; with ``loss`` a
 :class:`~flexid.training.rollout.SimulationLoss`, the simulation error of a rollout over the
-training samples' measured rows (``data.rollout_s``).
+training samples' measured rows (``data.rollout_s``); with a
+:class:`~flexid.training.rollout.SequenceLoss`, an LSTM's one-step error after every one of
+those rows, its state carried from its burn-in window.
 """
 from __future__ import annotations
 
@@ -30,7 +32,8 @@ from flexid.data.normalization import Normalizer
 from flexid.data.windows import window_starts
 from flexid.models.lstm import LSTMNet
 from flexid.training.levenberg_marquardt import LMSettings, fit_levenberg_marquardt
-from flexid.training.rollout import Feedback, SimulationLoss, StreamingLSTM, decode_outputs, free_run, simulation_error
+from flexid.training.rollout import (Feedback, SequenceLoss, SimulationLoss, StreamingLSTM, decode_outputs, free_run,
+                                     sequence_error, simulation_error)
 
 
 def wrapped_error_deg(error: torch.Tensor) -> torch.Tensor:
@@ -57,9 +60,10 @@ class IdentificationModule(L.LightningModule):
                  wrapping: Sequence[bool], optimizer: Callable[..., torch.optim.Optimizer],
                  scheduler: Callable[..., Any] | None = None, monitor: str = "val/loss",
                  run_info: dict | None = None, levenberg_marquardt: LMSettings | None = None,
-                 window: int = 1, loss: SimulationLoss | None = None, validation: dict | None = None):
+                 window: int = 1, loss: SimulationLoss | SequenceLoss | None = None,
+                 validation: dict | None = None):
         super().__init__()
-        self.window, self.simulation_loss, self.validation = int(window), loss, validation
+        self.window, self.loss, self.validation = int(window), loss, validation
         self._feedback: Feedback | None = None
         self._validation_rows = None
         self.levenberg_marquardt = levenberg_marquardt
@@ -168,19 +172,23 @@ class IdentificationModule(L.LightningModule):
             self._feedback = Feedback.of(self.normalizer, self.wrapping)
         return self._feedback
 
-    def _simulation_step(self, batch) -> torch.Tensor:
+    def _multi_step(self, batch) -> torch.Tensor:
+        """A training step of ``loss=simulation`` (a rollout) or ``loss=sequence`` (teacher forced)."""
         x, y = batch
-        steps = self.simulation_loss.steps(self.current_epoch, x.shape[1] - self.window)
-        loss, first = simulation_error(self.model, x, self.window, steps, self.feedback)
+        if isinstance(self.loss, SequenceLoss):
+            loss, first = sequence_error(self.model, x, self.window, self.normalizer, self.feedback)
+        else:
+            steps = self.loss.steps(self.current_epoch, x.shape[1] - self.window)
+            loss, first = simulation_error(self.model, x, self.window, steps, self.feedback)
+            self.log("train/rollout_steps", float(steps), on_step=False, on_epoch=True, batch_size=x.shape[0])
         self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True, batch_size=x.shape[0])
-        self.log("train/rollout_steps", float(steps), on_step=False, on_epoch=True, batch_size=x.shape[0])
         self._accumulate("train", x[:, :self.window], first.detach(), y)
         return loss
 
     def training_step(self, batch, batch_idx):
         if self.levenberg_marquardt is None:
-            if self.simulation_loss is not None:
-                return self._simulation_step(batch)
+            if self.loss is not None:
+                return self._multi_step(batch)
             return self._common_step(batch, "train")
         x, y = batch
         result = fit_levenberg_marquardt(self.model, x, y, replace(self.levenberg_marquardt, mu=self.lm_mu))

@@ -289,6 +289,37 @@ class SimulationLoss:
         return max(1, min(max_steps, round(max_steps ** fraction)))
 
 
+@dataclass(frozen=True)
+class SequenceLoss:
+    """Sequence (many-to-many) training of a recurrent model (``loss=sequence``): the model runs
+    over each training sample's window, its burn-in (the state is only set there), and then over
+    ``horizon_s`` more measured rows, its state carried; the one-step error of the prediction
+    after every row from the burn-in's last one on enters the loss, in normalised targets as the
+    one-step loss has them. One recurrent step per loss target, where the window-to-one loss
+    spends a whole window on each. The measured rows drive it (teacher forcing); nothing is fed
+    back. The model is then the streaming one, and is evaluated so."""
+
+    horizon_s: float = 2.0
+
+    def __post_init__(self):
+        if isinstance(self.horizon_s, bool) or not isinstance(self.horizon_s, (int, float)) or self.horizon_s <= 0:
+            raise ConfigError(f"loss.horizon_s must be a positive number of seconds, got {self.horizon_s!r}")
+
+
+def sequence_error(model: LSTMNet, sequences: torch.Tensor, window: int, normalizer: Normalizer,
+                   feedback: Feedback) -> tuple[torch.Tensor, torch.Tensor]:
+    """The sequence loss of ``sequences`` ``(batch, window + n, n_features)``: the one-step MSE,
+    in normalised targets, of the predictions after rows ``window − 1 … window + n − 2``, and
+    the first of them ``(batch, n_targets)`` (the window-to-one prediction). Each target is the
+    next row's state, from the rows themselves (increments from the row before in increment
+    mode): every target must be an input, and the inputs unfiltered."""
+    predictions = model.sequence(sequences)[:, window - 1:-1]
+    state = sequences[..., feedback.fed_features] * feedback.fed_std + feedback.fed_mean  # physical
+    target = state[:, window:] - (state[:, window - 1:-1] if normalizer.target_mode == "increment" else 0.0)
+    target = (target - normalizer.target_mean) / normalizer.target_std
+    return nn.functional.mse_loss(predictions, target), predictions[:, 0]
+
+
 def training_stepper(model: nn.Module):
     """How a rollout steps ``model`` in training: an LSTM from a zero state over the measured
     window (its burn-in), then one recurrent step per row, the state carried (evaluated the same

@@ -22,6 +22,7 @@ from flexid.errors import ConfigError
 from flexid.training.figures import PredictionFigureCallback
 from flexid.training.levenberg_marquardt import too_large
 from flexid.training.module import IdentificationModule
+from flexid.training.rollout import SequenceLoss
 
 log = logging.getLogger(__name__)
 
@@ -52,9 +53,9 @@ def _check_levenberg_marquardt(module: IdentificationModule, cfg: DictConfig, ou
     settings = module.levenberg_marquardt
     if settings is None:
         return
-    if module.simulation_loss is not None:
+    if module.loss is not None:
         raise ConfigError("optim=lm solves the one-step least-squares problem: use loss=one_step with it, or "
-                          "optim=adam with loss=simulation")
+                          "optim=adam with loss=simulation or loss=sequence")
     if cfg.trainer.get("gradient_clip_val"):
         raise ConfigError("optim=lm takes whole Levenberg–Marquardt steps: trainer.gradient_clip_val must be null")
     n_params = sum(p.numel() for p in module.model.parameters() if p.requires_grad)
@@ -66,6 +67,18 @@ def _check_levenberg_marquardt(module: IdentificationModule, cfg: DictConfig, ou
             f"optim.levenberg_marquardt.max_jacobian_entries={settings.max_jacobian_entries:.3g} (an iteration costs "
             f"residuals x parameters^2 flops). Use fewer samples per batch, a smaller network (model=narx, "
             f"channels=rigid, a narrower model.hidden_sizes), or optim=adam")
+
+
+def _check_sequence_loss(cfg: DictConfig, datamodule: SortieDataModule) -> None:
+    """loss=sequence reads each row's target off the next row's inputs: a recurrent model, and
+    inputs as logged."""
+    target = str(cfg.model.get("_target_", ""))
+    if not target.endswith("LSTMNet"):
+        raise ConfigError(f"loss=sequence trains a recurrent model over a sequence (model=lstm or lstm_paper); "
+                          f"{target.rsplit('.', 1)[-1]} sees a fixed window: use loss=one_step or loss=simulation")
+    if datamodule.prefilter is not None:
+        raise ConfigError("loss=sequence takes each target from the next row's inputs, which data.prefilter "
+                          "smooths: set data.prefilter=null")
 
 
 FREE_RUN_METRIC = re.compile(r"^val/rmse_norm_free_run_(?P<seconds>[0-9.]+)s/")
@@ -137,8 +150,10 @@ def train(cfg: DictConfig) -> dict[str, float]:
         torch.set_num_threads(int(cfg.threads))
     L.seed_everything(cfg.seed, workers=True)
     loss = instantiate(cfg.loss) if cfg.get("loss") else None
-    # A simulation loss rolls out over measured rows each training sample carries.
+    # A simulation or sequence loss runs over measured rows each training sample carries.
     datamodule: SortieDataModule = instantiate(cfg.data, rollout_s=loss.horizon_s if loss else 0.0)
+    if isinstance(loss, SequenceLoss):
+        _check_sequence_loss(cfg, datamodule)
     ckpt_path = _resolve_ckpt_path(cfg, run_dir)
     datamodule.setup("fit")  # reads the sorties, checks them, fits the normalizer on training data
     _check_optimized_metric(cfg, datamodule)
