@@ -254,7 +254,7 @@ class IdentificationModule(L.LightningModule):
         truth = measured[rows_landed.clamp(max=len(measured) - 1)].double()
         error = predicted - truth
         wraps = torch.tensor(self.wrapping)
-        error[..., wraps] = torch.remainder(error[..., wraps] + 180.0, 360.0) - 180.0
+        error[..., wraps] = wrapped_error_deg(error[..., wraps])
         scored = ~torch.isnan(predicted)  # NaN past a trajectory's own length
         error[scored & ~torch.isfinite(error)] = float("inf")
         error = torch.where(scored, error, torch.zeros_like(error))
