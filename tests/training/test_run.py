@@ -281,6 +281,7 @@ def test_an_lstm_trains_on_sequences_whose_targets_are_the_data_modules(campaign
 def test_validation_free_run_is_the_evaluations_free_run_on_the_validation_sortie(trained, campaign):
     """The validation epoch's free-run metric, recomputed from the checkpoint with the
     evaluation's own free-run and metrics code on the same trajectories."""
+    from flexid.data.windows import window_starts
     from flexid.evaluation.free_run import free_run
     from flexid.evaluation.metrics import errors
 
@@ -289,7 +290,6 @@ def test_validation_free_run_is_the_evaluations_free_run_on_the_validation_sorti
     datamodule = module.trainer.datamodule
     rows, segments = datamodule.split_rows("validation")
     steps, every = 100, 200  # 1 s at 100 Hz, starts every 2 s (conf/train.yaml's validation)
-    from flexid.data.windows import window_starts
     starts = window_starts(segments, 1, steps, every)
     predicted = free_run(reloaded.model, rows, starts, steps, 1, reloaded.feedback)
     measured = load_channel_set("eolo").decode_targets(

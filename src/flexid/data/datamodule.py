@@ -55,7 +55,7 @@ from torch.utils.data.distributed import DistributedSampler
 from typing_extensions import override
 
 from flexid.atomic import write_atomic
-from flexid.data.channels import ChannelSet, load_channel_set
+from flexid.data.channels import ChannelSet, load_channel_set, wrap_deg
 from flexid.data.derived import Derivation, check_derivation, read_derived
 from flexid.data.normalization import TARGET_MODES, Normalizer
 from flexid.data.prefilter import PREFILTERS, moving_average
@@ -667,7 +667,7 @@ class SortieDataModule(L.LightningDataModule):
                 angles = np.concatenate([np.arctan2(s.targets[a:b, k], s.targets[a:b, k + 1])
                                          for s in train.sorties for a, b in s.segments]).astype(np.float64)
                 centre = np.arctan2(np.sin(angles).mean(), np.cos(angles).mean())
-                deviation = np.rad2deg(np.remainder(angles - centre + np.pi, 2 * np.pi) - np.pi)
+                deviation = wrap_deg(np.rad2deg(angles - centre))
                 std[name] = float(np.sqrt(np.mean(deviation ** 2)))
                 k += 2
                 continue

@@ -242,9 +242,10 @@ class IdentificationModule(L.LightningModule):
 
     @torch.no_grad()
     def free_run_rmse_norm(self, rows: torch.Tensor, measured: torch.Tensor, starts: np.ndarray,
-                           steps: np.ndarray | int) -> torch.Tensor:
+                           steps: np.ndarray | int) -> dict[str, float]:
         """Free-run RMSE of each output over the trajectories from ``starts`` (``steps`` each),
-        over the output's training std; a diverged trajectory counts as an infinite error. An
+        over the output's training std, and their ``mean`` over the outputs that have one; a
+        diverged trajectory counts as an infinite error. An
         LSTM carries its state from row to row (one step per prediction), as it is trained with
         a simulation loss and as flexid-evaluate runs it where its check allows."""
         predictor = StreamingLSTM(self.model) if isinstance(self.model, LSTMNet) else self.model
@@ -259,7 +260,10 @@ class IdentificationModule(L.LightningModule):
         error[scored & ~torch.isfinite(error)] = float("inf")
         error = torch.where(scored, error, torch.zeros_like(error))
         scales = torch.tensor([s if s else float("nan") for s in self._output_scales()], dtype=torch.float64)
-        return torch.sqrt((error ** 2).sum(dim=(0, 1)) / scored.sum(dim=(0, 1))) / scales
+        rmse_norm = torch.sqrt((error ** 2).sum(dim=(0, 1)) / scored.sum(dim=(0, 1))) / scales
+        result = {name: float(v) for name, v in zip(self.outputs, rmse_norm)}
+        result["mean"] = float(rmse_norm[~torch.isnan(rmse_norm)].mean())
+        return result
 
     @torch.no_grad()
     def _log_validation_free_run(self) -> None:
@@ -278,12 +282,10 @@ class IdentificationModule(L.LightningModule):
                 starts = starts[np.linspace(0, len(starts) - 1, cap).round().astype(np.int64)]
             if not len(starts):
                 continue
-            rmse_norm = self.free_run_rmse_norm(rows, measured, starts, steps)
             key = f"val/rmse_norm_free_run_{seconds:g}s"
-            for name, value in zip(self.outputs, rmse_norm):
-                self.log(f"{key}/{name}", float(value), rank_zero_only=True)
-            mean = float(rmse_norm[~torch.isnan(rmse_norm)].mean())
-            self.log(f"{key}/mean", mean, prog_bar=seconds == max(horizons), rank_zero_only=True)
+            for name, value in self.free_run_rmse_norm(rows, measured, starts, steps).items():
+                self.log(f"{key}/{name}", value, prog_bar=name == "mean" and seconds == max(horizons),
+                         rank_zero_only=True)
 
     def segment_free_run(self, datamodule) -> dict[str, float] | None:
         """Free-run over every whole validation segment (the stability check at the end of
@@ -296,11 +298,8 @@ class IdentificationModule(L.LightningModule):
         long_enough = segments[segments[:, 1] - segments[:, 0] > self.window]
         if not len(long_enough):
             return None
-        rmse_norm = self.free_run_rmse_norm(rows, measured, long_enough[:, 0],
-                                            long_enough[:, 1] - long_enough[:, 0] - self.window)
-        result = {name: float(v) for name, v in zip(self.outputs, rmse_norm)}
-        result["mean"] = float(rmse_norm[~torch.isnan(rmse_norm)].mean())
-        return result
+        return self.free_run_rmse_norm(rows, measured, long_enough[:, 0],
+                                       long_enough[:, 1] - long_enough[:, 0] - self.window)
 
     def on_test_epoch_end(self):
         self._log_channel_metrics("test")

@@ -19,6 +19,7 @@ from flexid.data.channels import ChannelSet
 from flexid.data.datamodule import SortieDataModule
 from flexid.data.normalization import Normalizer
 from flexid.errors import ConfigError
+from flexid.models.lstm import LSTMNet
 from flexid.training.figures import PredictionFigureCallback
 from flexid.training.levenberg_marquardt import too_large
 from flexid.training.module import IdentificationModule
@@ -69,13 +70,14 @@ def _check_levenberg_marquardt(module: IdentificationModule, cfg: DictConfig, ou
             f"channels=rigid, a narrower model.hidden_sizes), or optim=adam")
 
 
-def _check_sequence_loss(cfg: DictConfig, datamodule: SortieDataModule) -> None:
+def _check_sequence_loss(module: IdentificationModule, datamodule: SortieDataModule) -> None:
     """loss=sequence reads each row's target off the next row's inputs: a recurrent model, and
     inputs as logged."""
-    target = str(cfg.model.get("_target_", ""))
-    if not target.endswith("LSTMNet"):
+    if not isinstance(module.loss, SequenceLoss):
+        return
+    if not isinstance(module.model, LSTMNet):
         raise ConfigError(f"loss=sequence trains a recurrent model over a sequence (model=lstm or lstm_paper); "
-                          f"{target.rsplit('.', 1)[-1]} sees a fixed window: use loss=one_step or loss=simulation")
+                          f"{type(module.model).__name__} sees a fixed window: use loss=one_step or loss=simulation")
     if datamodule.prefilter is not None:
         raise ConfigError("loss=sequence takes each target from the next row's inputs, which data.prefilter "
                           "smooths: set data.prefilter=null")
@@ -152,8 +154,6 @@ def train(cfg: DictConfig) -> dict[str, float]:
     loss = instantiate(cfg.loss) if cfg.get("loss") else None
     # A simulation or sequence loss runs over measured rows each training sample carries.
     datamodule: SortieDataModule = instantiate(cfg.data, rollout_s=loss.horizon_s if loss else 0.0)
-    if isinstance(loss, SequenceLoss):
-        _check_sequence_loss(cfg, datamodule)
     ckpt_path = _resolve_ckpt_path(cfg, run_dir)
     datamodule.setup("fit")  # reads the sorties, checks them, fits the normalizer on training data
     _check_optimized_metric(cfg, datamodule)
@@ -175,6 +175,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     wrapping = [channels.spec(n).wraps for n in channels.outputs]
     module = build_module(cfg, datamodule.sizes(), datamodule.normalizer, channels.outputs, wrapping, run_info)
     _check_levenberg_marquardt(module, cfg, datamodule.output_size)
+    _check_sequence_loss(module, datamodule)
 
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
     callbacks.append(PredictionFigureCallback(datamodule, seconds=cfg.plot_seconds))
