@@ -8,10 +8,10 @@ defaults:
   - _self_
   - channels: eolo
   - data: campaign
-  - model: ffnn
   - trainer: default
   - optim: adam            # after trainer: optim=lm sets trainer options
   - loss: one_step         # loss=simulation: simulation-error training (after optim: it sets optim.monitor)
+  - model: ffnn            # after loss: model=subnet picks loss=simulation
   - callbacks: default
   - logger: tensorboard
   - task: dynamics         # task=coefficients: the coefficient network (flexid-derivatives)
@@ -36,6 +36,10 @@ validation:
   horizons_s: [1.0, 5.0]
   start_every_s: 2.0
   max_trajectories: 256
+# true: the network (model=ffnn or narx) learns the residual of a least-squares ARX of its own
+# window (linear + neural, the RBF study's hybrid HMLP): the ARX is fitted on the training
+# windows before training and kept fixed, the network's output layer starts at zero.
+linear_skip: false
 # torch intra-op threads; null keeps torch's default (one per core).
 threads: null
 # Seconds of the fixed validation segment drawn in TensorBoard at each validation epoch.

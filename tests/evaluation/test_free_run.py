@@ -12,7 +12,8 @@ import flexid.training.rollout as rollout_module
 from flexid.data.normalization import Normalizer
 from flexid.errors import ConfigError
 from flexid.evaluation.free_run import free_run, one_step
-from flexid.evaluation.predictors import LinearARX, Persistence
+from flexid.evaluation.predictors import Persistence
+from flexid.models.linear import LinearARX
 from flexid.models.lstm import LSTMNet
 from flexid.training.rollout import Feedback, LSTMPipeline, WindowStepper
 

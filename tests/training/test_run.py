@@ -150,7 +150,8 @@ def test_every_config_composes(choice):
     for key in cfg:  # nothing left mandatory ('???') in the task config
         if key != "hydra":
             OmegaConf.to_container(OmegaConf.create({key: cfg[key]}), resolve=False, throw_on_missing=True)
-    assert cfg.model._target_ in ("flexid.models.ffnn.FFNN", "flexid.models.lstm.LSTMNet", "flexid.models.narx.NARX")
+    assert cfg.model._target_ in ("flexid.models.ffnn.FFNN", "flexid.models.lstm.LSTMNet", "flexid.models.narx.NARX",
+                                  "flexid.models.subnet.SUBNET")
     assert cfg.data.window >= 1 and cfg.optimized_metric.startswith("val/")
     if choice.startswith("hparams_search="):
         sweeper = cfg.hydra.sweeper
@@ -185,6 +186,12 @@ def test_paper_experiments_train_on_one_continuous_sortie_of_the_default_campaig
 
 # ---- every model trains; checkpoints reload exactly; runs repeat ---------------------------------
 
+# Models that train by simulation error, with rollouts and free-runs the test campaign's
+# validation segments (LONGEST_SEGMENT rows) hold.
+SHORT_ROLLOUTS = {"subnet": ("loss.horizon_s=0.1", "validation.horizons_s=[0.1,0.5]",
+                             "optimized_metric=val/rmse_norm_free_run_0.5s/mean")}
+
+
 @pytest.fixture(scope="module")
 def trained(campaign, tmp_path_factory):
     """One debug=fast run per model, trained on first use: model -> (run folder, metrics, module)."""
@@ -193,7 +200,8 @@ def trained(campaign, tmp_path_factory):
     def get(model: str):
         if model not in runs:
             run_dir = tmp_path_factory.mktemp(f"run-{model}")
-            metrics, module = train_in_process(run_dir, campaign, f"model={model}", "debug=fast")
+            metrics, module = train_in_process(run_dir, campaign, f"model={model}", "debug=fast",
+                                               *SHORT_ROLLOUTS.get(model, ()))
             runs[model] = run_dir, metrics, module
         return runs[model]
     return get
@@ -236,6 +244,20 @@ def test_the_simulation_loss_trains_through_the_rollout_and_selects_by_free_run(
     mean = np.mean([metrics[f"val/rmse_norm_free_run_0.5s/{name}"] for name in outputs])
     assert metrics["val/rmse_norm_free_run_0.5s/mean"] == pytest.approx(mean)
     assert (tmp_path / "run" / "checkpoints" / "best-epoch000.ckpt").is_file()
+
+
+def test_a_linear_skip_is_the_training_windows_least_squares_arx_kept_fixed(campaign, tmp_path):
+    from flexid.models.linear import LinearARX, LinearSkip
+
+    metrics, module = train_in_process(tmp_path / "run", campaign, "debug=fast", "linear_skip=true", "data.window=2")
+    assert isinstance(module.model, LinearSkip) and np.isfinite(metrics["val/rmse_norm/mean"])
+    datamodule = module.trainer.datamodule
+    expected = LinearARX.fit([datamodule.gather("train", np.arange(datamodule.num_windows("train")))])
+    torch.testing.assert_close(module.model.linear.linear.weight, expected.linear.weight)  # trained 5 steps: unchanged
+    reloaded = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.ckpt")
+    x, _ = datamodule.gather("validation", np.arange(64))
+    with torch.no_grad():
+        assert torch.equal(reloaded(x), module.eval()(x))
 
 
 def test_an_lstm_trained_by_simulation_error_is_evaluated_with_the_state_handling_it_was_trained_with(campaign,
@@ -375,6 +397,10 @@ BAD_SETTINGS = {
     "a free-run longer than the validation segments": (["loss=simulation"], "needs 501 continuous validation rows"),
     "sequence training of a fixed-window model": (["loss=sequence", "optimized_metric=val/rmse_norm/mean"],
                                                   "loss=sequence trains a recurrent model"),
+    "a linear skip under a recurrent model": (["model=lstm", "linear_skip=true"],
+                                              "linear_skip=true trains a fixed-window network"),
+    "a state-space model trained one step ahead": (["model=subnet", "loss=one_step"],
+                                                   "model=subnet learns its state transition only from rollouts"),
 }
 
 

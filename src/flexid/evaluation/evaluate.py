@@ -35,7 +35,8 @@ from flexid.data.windows import window_starts
 from flexid.errors import ConfigError, MissingChannelsError
 from flexid.evaluation.free_run import free_run, one_step, streaming_disagreement
 from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, skill
-from flexid.evaluation.predictors import LinearARX, Persistence
+from flexid.evaluation.predictors import Persistence
+from flexid.models.linear import LinearARX
 from flexid.models.lstm import LSTMNet
 from flexid.training.module import IdentificationModule
 from flexid.training.rollout import Feedback, StreamingLSTM

@@ -38,8 +38,9 @@ from flexid.data.sortie_file import read_sortie
 from flexid.errors import ConfigError
 from flexid.evaluation.evaluate import METRIC_COLUMNS, noise_sigma, score_predictions
 from flexid.evaluation.metrics import errors
-from flexid.evaluation.predictors import LinearARX, Persistence
+from flexid.evaluation.predictors import Persistence
 from flexid.evaluation.report import channel_table, json_records, summary_table
+from flexid.models.linear import LinearARX
 from flexid.online.multinet import switching_count
 from flexid.online.recursive import run_online
 from flexid.training.rollout import decode_outputs

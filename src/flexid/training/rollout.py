@@ -29,6 +29,7 @@ from torch import nn
 from flexid.data.normalization import Normalizer
 from flexid.errors import ConfigError
 from flexid.models.lstm import LSTMNet
+from flexid.models.subnet import SUBNET
 
 
 def decode_outputs(targets: torch.Tensor, wrapping: Sequence[bool]) -> torch.Tensor:
@@ -198,7 +199,26 @@ class StreamingStepper:
         return self.net.head(self.h[-1])
 
 
+class StateSpaceStepper:
+    """Free-run of a :class:`~flexid.models.subnet.SUBNET`: the window encoded once into a state,
+    then one state transition per row under the row's exogenous features."""
+
+    def __init__(self, net: SUBNET):
+        self.net = net
+
+    def start(self, windows: torch.Tensor) -> None:
+        self.state = self.net.encode(windows)
+
+    def push(self, row: torch.Tensor) -> None:
+        self.state = self.net.advance(self.state, row)
+
+    def predict(self) -> torch.Tensor:
+        return self.net.output(self.state)
+
+
 def stepper_for(predictor: nn.Module, window: int):
+    if isinstance(predictor, SUBNET):
+        return StateSpaceStepper(predictor)
     if isinstance(predictor, StreamingLSTM):
         return StreamingStepper(predictor.net)
     if isinstance(predictor, LSTMNet) and window > 1:
@@ -323,7 +343,10 @@ def sequence_error(model: LSTMNet, sequences: torch.Tensor, window: int, normali
 def training_stepper(model: nn.Module):
     """How a rollout steps ``model`` in training: an LSTM from a zero state over the measured
     window (its burn-in), then one recurrent step per row, the state carried (evaluated the same
-    way by flexid-evaluate); any other model re-reads its window at every step."""
+    way by flexid-evaluate); a state-space model from its encoded window; any other model
+    re-reads its window at every step."""
+    if isinstance(model, SUBNET):
+        return StateSpaceStepper(model)
     return StreamingStepper(model) if isinstance(model, LSTMNet) else WindowStepper(model)
 
 

@@ -19,11 +19,15 @@ from flexid.data.channels import ChannelSet
 from flexid.data.datamodule import SortieDataModule
 from flexid.data.normalization import Normalizer
 from flexid.errors import ConfigError
+from flexid.models.ffnn import FFNN
+from flexid.models.linear import LinearARX, LinearSkip
 from flexid.models.lstm import LSTMNet
+from flexid.models.narx import NARX
+from flexid.models.subnet import SUBNET
 from flexid.training.figures import PredictionFigureCallback
 from flexid.training.levenberg_marquardt import too_large
 from flexid.training.module import IdentificationModule
-from flexid.training.rollout import SequenceLoss
+from flexid.training.rollout import SequenceLoss, SimulationLoss
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +39,11 @@ def build_module(cfg: DictConfig | dict, sizes: dict[str, int], normalizer: Norm
     factory = instantiate(cfg.model)
     accepted = inspect.signature(factory).parameters
     model = factory(**{k: v for k, v in sizes.items() if k in accepted})  # each model takes the sizes it needs
+    if cfg.get("linear_skip"):
+        if not isinstance(model, (FFNN, NARX)):
+            raise ConfigError(f"linear_skip=true trains a fixed-window network over a least-squares ARX of its "
+                              f"window: model=ffnn or model=narx, not {type(model).__name__}")
+        model = LinearSkip(LinearARX(sizes["input_size"], sizes["window"], sizes["output_size"]), model)
     optim = cfg.get("optim") or {}
     validation = cfg.get("validation")
     return IdentificationModule(
@@ -70,9 +79,12 @@ def _check_levenberg_marquardt(module: IdentificationModule, cfg: DictConfig, ou
             f"channels=rigid, a narrower model.hidden_sizes), or optim=adam")
 
 
-def _check_sequence_loss(module: IdentificationModule, datamodule: SortieDataModule) -> None:
-    """loss=sequence reads each row's target off the next row's inputs: a recurrent model, and
-    inputs as logged."""
+def _check_loss_for_model(module: IdentificationModule, datamodule: SortieDataModule) -> None:
+    """A state-space model learns its transition only from rollouts; loss=sequence reads each
+    row's target off the next row's inputs: a recurrent model, and inputs as logged."""
+    if isinstance(module.model, SUBNET) and not isinstance(module.loss, SimulationLoss):
+        raise ConfigError("model=subnet learns its state transition only from rollouts of its own state: train it "
+                          "with loss=simulation (model=subnet selects it unless the command line names another loss)")
     if not isinstance(module.loss, SequenceLoss):
         return
     if not isinstance(module.model, LSTMNet):
@@ -81,6 +93,21 @@ def _check_sequence_loss(module: IdentificationModule, datamodule: SortieDataMod
     if datamodule.prefilter is not None:
         raise ConfigError("loss=sequence takes each target from the next row's inputs, which data.prefilter "
                           "smooths: set data.prefilter=null")
+
+
+def _fit_linear_skip(model: LinearSkip, datamodule: SortieDataModule, chunk: int = 4096) -> None:
+    """linear_skip=true: the ARX under the network, least squares of the one-step targets on
+    every training window (a rollout's sample also carries its measured rows after the window)."""
+    n = datamodule.num_windows("train")
+    batches = ((x[:, :datamodule.window], y) for x, y in
+               (datamodule.gather("train", ids) for ids in np.array_split(np.arange(n), -(-n // chunk))))
+    try:
+        fitted = LinearARX.fit(batches, ridge=1e-8)  # the evaluation's baseline ridge (baselines.arx_ridge)
+    except ValueError as error:
+        raise ConfigError(f"linear_skip=true: {error}; use a lower data.stride or a shorter data.window") from error
+    model.linear.load_state_dict(fitted.state_dict())
+    log.info("linear_skip: least-squares ARX fitted on %d training windows, %d coefficients per target", n,
+             fitted.linear.in_features + 1)
 
 
 FREE_RUN_METRIC = re.compile(r"^val/rmse_norm_free_run_(?P<seconds>[0-9.]+)s/")
@@ -175,7 +202,9 @@ def train(cfg: DictConfig) -> dict[str, float]:
     wrapping = [channels.spec(n).wraps for n in channels.outputs]
     module = build_module(cfg, datamodule.sizes(), datamodule.normalizer, channels.outputs, wrapping, run_info)
     _check_levenberg_marquardt(module, cfg, datamodule.output_size)
-    _check_sequence_loss(module, datamodule)
+    _check_loss_for_model(module, datamodule)
+    if isinstance(module.model, LinearSkip):
+        _fit_linear_skip(module.model, datamodule)
 
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
     callbacks.append(PredictionFigureCallback(datamodule, seconds=cfg.plot_seconds))
