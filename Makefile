@@ -22,19 +22,23 @@ DEMO := outputs/demo
 # The main job: the simulated campaign (generated on first use), its inspection table, a brief
 # training of each model family on the training sorties, then their evaluation on the held-out
 # sorties against persistence and a linear ARX, and the side-by-side table of both runs. Both
-# train by simulation error (loss=simulation: rollouts of the model on its own predictions,
-# increment targets), each picking its best epoch by the 5-s free-run on the validation sortie.
-# A rollout costs one network call per step, so each epoch sees every 10th (FFNN) or 20th
-# (LSTM) training window: all of the training flights, thinned. The LSTM is a small one (1 x 64,
-# 0.2-s window, 1-s rollouts) so that it trains in about a minute and a half on two cores.
+# train by simulation error (loss=simulation: rollouts of the model on its own predictions),
+# each picking its best epoch by the 5-s free-run on the validation sortie. A rollout costs one
+# network call per step, so each epoch sees every 10th (FFNN) or 20th (LSTM) training window:
+# all of the training flights, thinned. The FFNN is the best_ffnn recipe cut to its first
+# epoch of full 3-s rollouts (its best on the validation sortie): a 3-row window over a fixed
+# least-squares ARX, increment targets. The LSTM is a small one (1 x 64, 0.2-s window, 1-s
+# rollouts, about two minutes on two cores) and predicts the absolute states: with increments
+# it is better over seconds but its fed-back state runs away over minutes on the held-out
+# sortie flown slower than any training one.
 demo: $(STAMP)
 	@test -f $(CAMPAIGN)/manifest.yaml || $(BIN)/flexid-simulate out_dir=$(CAMPAIGN)
 	$(BIN)/flexid-data inspect --brief $(CAMPAIGN)
 	rm -rf $(DEMO)
-	$(BIN)/flexid-train model=ffnn loss=simulation data.stride=10 trainer.max_epochs=6 hydra.run.dir=$(DEMO)/ffnn
+	$(BIN)/flexid-train experiment=best_ffnn trainer.max_epochs=4 hydra.run.dir=$(DEMO)/ffnn
 	$(BIN)/flexid-train model=lstm model.hidden_size=64 model.num_layers=1 data.window=20 loss=simulation \
 		loss.horizon_s=1.0 loss.curriculum_epochs=3 data.stride=20 data.batch_size=128 trainer.max_epochs=4 \
-		hydra.run.dir=$(DEMO)/lstm
+		data.target_mode=absolute trainer.gradient_clip_val=1.0 hydra.run.dir=$(DEMO)/lstm
 	$(BIN)/flexid-evaluate run=$(DEMO)/ffnn
 	$(BIN)/flexid-evaluate run=$(DEMO)/lstm
 	$(BIN)/flexid-compare $(DEMO)/ffnn $(DEMO)/lstm --out $(DEMO)/comparison

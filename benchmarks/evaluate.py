@@ -22,8 +22,9 @@ from flexid.data.channels import load_channel_set
 from flexid.data.normalization import Normalizer
 from flexid.data.windows import window_starts
 from flexid.evaluation.free_run import free_run, one_step
-from flexid.evaluation.predictors import LinearARX, Persistence
+from flexid.evaluation.predictors import Persistence
 from flexid.models.ffnn import FFNN
+from flexid.models.linear import LinearARX
 from flexid.models.lstm import LSTMNet
 from flexid.training.rollout import Feedback, StreamingLSTM
 

@@ -24,5 +24,5 @@ loss:
   horizon_s: 1.0
   curriculum_epochs: 3
 trainer:
-  max_epochs: 10
+  max_epochs: 20
   gradient_clip_val: 1.0
