@@ -21,6 +21,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from flexid.evaluation.compare import render_markdown
+
 BIN = Path(sys.executable).parent
 MODES = ("one_step", "free_run_1s", "free_run_5s", "free_run_segment")
 
@@ -58,17 +60,16 @@ def main() -> None:
         run_dir = args.out / args.channels / recipe
         run_recipe(recipe, args.channels, run_dir, args.overrides, args.retrain)
         table = summary(run_dir)
-        seconds = (run_dir / "train_seconds.txt").read_text().strip() if (run_dir / "train_seconds.txt").is_file() \
-            else "?"
+        timing = run_dir / "train_seconds.txt"
+        seconds = float(timing.read_text()) if timing.is_file() else float("nan")  # nan: trained elsewhere
         baseline = table[["persistence", "linear_arx"]].min(axis=1)
         for mode in MODES:
-            rows.append({"recipe": recipe, "mode": mode, "network": table.network[mode],
+            rows.append({"recipe, mode": f"{recipe}, {mode}", "network": table.network[mode],
                          "persistence": table.persistence[mode], "linear ARX": table.linear_arx[mode],
                          "network / better baseline": table.network[mode] / baseline[mode],
-                         "train s": seconds})
-    frame = pd.DataFrame(rows)
-    print(f"\nheld-out mean NRMSE over the outputs, pooled (channels={args.channels})")
-    print(frame.to_markdown(index=False, floatfmt=".4g"))
+                         "training s": seconds})
+    frame = pd.DataFrame(rows).set_index("recipe, mode")
+    print(render_markdown(frame, f"\nheld-out mean NRMSE over the outputs, pooled (channels={args.channels})"))
     print("\nissue 12 targets: one-step network <= 0.8 x ARX; 5 s <= 0.5 x the better baseline (eolo) or 0.7 x "
           "(rigid); whole segments finite, the best <= 0.5")
 
