@@ -11,7 +11,8 @@ import torch
 from flexid.data.normalization import Normalizer
 from flexid.errors import ConfigError
 from flexid.models.subnet import SUBNET
-from flexid.training.rollout import Feedback, free_run, simulation_error, windows_at
+from flexid.training.rollout import Feedback, free_run, windows_at
+from tests.helpers.rollout import train_by_simulation_error
 
 
 def test_the_transition_reads_only_the_exogenous_inputs():
@@ -80,20 +81,12 @@ def test_simulation_error_training_recovers_a_system_with_hidden_states():
     window, horizon = 10, 50
     torch.manual_seed(0)
     net = SUBNET(input_size=2, window=window, output_size=1, state_features=[1], state_size=4, hidden_size=32)
-    optimizer = torch.optim.Adam(net.parameters(), lr=1e-2)
-    starts = np.arange(len(rows) - window - horizon)
-    for iteration in range(600):
-        batch = windows_at(rows, torch.as_tensor(rng.choice(starts, 64)), window + horizon)
-        n = max(1, round(horizon ** min(1.0, iteration / 300)))  # the curriculum, as SimulationLoss grows it
-        loss, _ = simulation_error(net, batch, window, n, feedback)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
+    train_by_simulation_error(net, rows, feedback, window, horizon, horizon, 600, 64, 1e-2, rng)
     with torch.no_grad():
         predicted = free_run(net, test_rows, np.array([0]), len(test_rows) - window, window, feedback)[0, :, 0]
     nrmse = np.sqrt(np.mean((predicted.numpy() - y_test[window:]) ** 2)) / y_test.std()
-    # Persistence (the first measured output held) is about 1 std off over the whole record; the sensors are NOISE off the true
-    # output. Free-running 3000 steps from one window, with the oscillator's phase carried only by
+    # Persistence (the first measured output held) is about 1 std off over the whole record; the
+    # sensors are NOISE off the true output. Free-running 3000 steps from one window, with the oscillator's phase carried only by
     # the learnt state, a model that has learnt the dynamics stays within a few sensor-noise
     # widths of the true output; one that has not drifts off by tenths of a std.
     assert np.isfinite(nrmse) and nrmse < 4 * NOISE, nrmse

@@ -12,7 +12,8 @@ from torch import nn
 from flexid.data.normalization import Normalizer
 from flexid.errors import ConfigError
 from flexid.models.ffnn import FFNN
-from flexid.training.rollout import Feedback, SimulationLoss, free_run, simulation_error, windows_at
+from flexid.training.rollout import Feedback, SimulationLoss, free_run, simulation_error
+from tests.helpers.rollout import train_by_simulation_error
 
 
 def increment_normalizer(mean, std, increment_std) -> Normalizer:
@@ -105,16 +106,7 @@ def test_simulation_error_training_recovers_a_nonlinear_system_that_one_step_tra
     def train(steps: int) -> FFNN:
         torch.manual_seed(0)
         model = FFNN(3, window, 2, hidden_sizes=(32, 32))
-        optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
-        starts = np.arange(len(rows) - window - horizon)
-        for iteration in range(300):
-            batch = windows_at(rows, torch.as_tensor(rng.choice(starts, 256)), window + horizon)
-            n = max(1, round(steps ** min(1.0, iteration / 150)))  # the curriculum, as SimulationLoss grows it
-            loss, _ = simulation_error(model, batch, window, n, feedback)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-        return model
+        return train_by_simulation_error(model, rows, feedback, window, horizon, steps, 300, 256, 3e-3, rng)
 
     def free_run_nrmse(model) -> np.ndarray:
         """Free-run over the whole held-out record, against the true (noise-free) state."""
