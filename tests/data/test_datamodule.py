@@ -399,8 +399,12 @@ def test_a_sortie_lacking_a_channel(tmp_path, eolo):
     (dict(window=10, delays=4), "delays=4 means window=5, but data.window=10"),
     (dict(target_mode="delta"), "target_mode must be one of"),
     (dict(batch_size=0), "batch_size must be"),
+    (dict(horizon=0), r"data.horizon=0 puts the target on the window's own last row.*horizon >= 1"),
+    (dict(rollout_s=0.5, horizon=2), "a rollout feeds each prediction back as the next row, so it needs data.horizon=1"),
+    (dict(rollout_s=-1.0), "data.rollout_s must be a number of seconds >= 0"),
 ])
 def test_bad_settings(campaign, eolo, kwargs, message):
+    """Settings the data module refuses, among them those that make no dynamics model."""
     with pytest.raises(ConfigError, match=message):
         SortieDataModule(data_dir=campaign, channels=eolo, **kwargs)
 
@@ -411,7 +415,7 @@ def test_increment_needs_the_outputs_among_the_inputs(campaign):
         SortieDataModule(data_dir=campaign, channels=controls_only, target_mode="increment")
 
 
-# ---- rollout samples, the horizon guard, output spreads ----------------------------------------
+# ---- rollout samples, output spreads -------------------------------------------------------------
 
 @pytest.mark.parametrize("memory_map", [False, True])
 def test_rollout_samples_carry_the_measured_rows_after_their_window_inside_one_segment(campaign, eolo, tmp_path,
@@ -438,16 +442,6 @@ def test_rollout_samples_carry_the_measured_rows_after_their_window_inside_one_s
     assert len(windows) == one_step.num_windows("train") - 19 * len(segments)
     # validation stays one-step
     assert rollout.gather("validation", np.arange(4))[0].shape[1] == 3
-
-
-@pytest.mark.parametrize("kwargs, message", [
-    (dict(horizon=0), r"data.horizon=0 puts the target on the window's own last row.*horizon >= 1"),
-    (dict(rollout_s=0.5, horizon=2), "a rollout feeds each prediction back as the next row, so it needs data.horizon=1"),
-    (dict(rollout_s=-1.0), "data.rollout_s must be a number of seconds >= 0"),
-])
-def test_settings_that_make_no_dynamics_model_are_refused(campaign, eolo, kwargs, message):
-    with pytest.raises(ConfigError, match=message):
-        SortieDataModule(data_dir=campaign, channels=eolo, **kwargs)
 
 
 def test_a_rollout_needs_every_output_fed_back(campaign):

@@ -343,11 +343,8 @@ def sequence_error(model: LSTMNet, sequences: torch.Tensor, window: int, normali
 def training_stepper(model: nn.Module):
     """How a rollout steps ``model`` in training: an LSTM from a zero state over the measured
     window (its burn-in), then one recurrent step per row, the state carried (evaluated the same
-    way by flexid-evaluate); a state-space model from its encoded window; any other model
-    re-reads its window at every step."""
-    if isinstance(model, SUBNET):
-        return StateSpaceStepper(model)
-    return StreamingStepper(model) if isinstance(model, LSTMNet) else WindowStepper(model)
+    way by flexid-evaluate); any other model as :func:`stepper_for` steps it in free-run."""
+    return stepper_for(StreamingLSTM(model) if isinstance(model, LSTMNet) else model, window=1)
 
 
 def simulation_error(model: nn.Module, sequences: torch.Tensor, window: int, steps: int,

@@ -102,7 +102,7 @@ def _fit_linear_skip(model: LinearSkip, datamodule: SortieDataModule, chunk: int
     batches = ((x[:, :datamodule.window], y) for x, y in
                (datamodule.gather("train", ids) for ids in np.array_split(np.arange(n), -(-n // chunk))))
     try:
-        fitted = LinearARX.fit(batches, ridge=1e-8)  # the evaluation's baseline ridge (baselines.arx_ridge)
+        fitted = LinearARX.fit(batches)  # its default ridge, the evaluation baseline's (baselines.arx_ridge)
     except ValueError as error:
         raise ConfigError(f"linear_skip=true: {error}; use a lower data.stride or a shorter data.window") from error
     model.linear.load_state_dict(fitted.state_dict())
