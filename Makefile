@@ -26,9 +26,9 @@ DEMO := outputs/demo
 # each picking its best epoch by the 5-s free-run on the validation sortie. A rollout costs one
 # network call per step, so each epoch sees every 10th (FFNN) or 20th (LSTM) training window:
 # all of the training flights, thinned. The FFNN is the best_ffnn recipe cut to its first
-# epoch of full 3-s rollouts (its best on the validation sortie): a 3-row window over a fixed
-# least-squares ARX, increment targets. The LSTM is a small one (1 x 64, 0.2-s window, 1-s
-# rollouts, about two minutes on two cores) and predicts the absolute states: with increments
+# epoch of full 3-s rollouts (its best on the validation sortie): a 3-row window over a
+# least-squares ARX trained with it, increment targets. The LSTM is a small one (1 x 64, 0.2-s
+# window, 1-s rollouts, about two minutes on two cores) and predicts the absolute states: with increments
 # it is better over seconds but its fed-back state runs away over minutes on the held-out
 # sortie flown slower than any training one.
 demo: $(STAMP)

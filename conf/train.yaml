@@ -38,8 +38,10 @@ validation:
   max_trajectories: 256
 # true: the network (model=ffnn or narx) learns the residual of a least-squares ARX of its own
 # window (linear + neural, the RBF study's hybrid HMLP): the ARX is fitted on the training
-# windows before training and kept fixed, the network's output layer starts at zero.
+# windows before training, the network's output layer starts at zero. The ARX is kept fixed
+# unless train_linear_skip=true, which trains it with the network from its fit.
 linear_skip: false
+train_linear_skip: false
 # torch intra-op threads; null keeps torch's default (one per core).
 threads: null
 # Seconds of the fixed validation segment drawn in TensorBoard at each validation epoch.

@@ -7,15 +7,21 @@ model_checkpoint:
   mode: min
   save_top_k: 1
   save_last: false            # last.ckpt comes from resume_checkpoint below
-  every_n_train_steps: null   # set to checkpoint mid-epoch (long epochs, pre-emptible machines)
-# last.ckpt for ckpt_path=last. A separate, unmonitored callback: Lightning defers a monitored
-# callback's mid-epoch saves until its metric exists, so a run killed in epoch 0 would lose all.
+  every_n_train_steps: null   # set to checkpoint mid-epoch too (long epochs, pre-emptible machines)
+# last.ckpt for ckpt_path=last, rewritten at every epoch's end (every_n_train_steps: every N
+# steps instead), so a run killed at any point resumes from its last epoch. A separate,
+# unmonitored callback: Lightning defers a monitored callback's mid-epoch saves until its metric
+# exists, so a run killed in epoch 0 would lose all. Its one "top-k" file is last.ckpt itself:
+# Lightning writes save_last's copy only after a top-k save, and save_top_k: 0 makes none.
+# Each save is Lightning's atomic one (a temp file, then a rename); one small file per epoch.
 resume_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${hydra:runtime.output_dir}/checkpoints
+  filename: last
   monitor: null
-  save_top_k: 0
-  save_last: true
+  save_top_k: 1
+  save_last: false
+  enable_version_counter: false   # overwrite last.ckpt, never write last-v1.ckpt beside it
   every_n_train_steps: ${callbacks.model_checkpoint.every_n_train_steps}
 early_stopping:
   _target_: lightning.pytorch.callbacks.EarlyStopping

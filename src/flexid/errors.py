@@ -27,3 +27,13 @@ class ConfigError(FlexidError):
 
 class MissingChannelsError(SortieFileError):
     """A readable sortie file that lacks topics or channels a channel set needs."""
+
+
+class CheckpointError(FlexidError):
+    """A file that cannot be loaded as a flexid-train checkpoint: not one, truncated, holding
+    objects the safe loader refuses, or lacking what a run needs (its config, its normalization)."""
+
+    def __init__(self, path, problem: str):
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")

@@ -2,11 +2,14 @@
 from __future__ import annotations
 
 import json
+import struct
+import zlib
 
 import numpy as np
 import pandas as pd
 import pytest
 from google.protobuf import descriptor_pb2
+from mcap.opcode import Opcode
 from mcap.writer import Writer
 
 import flexid
@@ -273,3 +276,122 @@ def test_failed_write_keeps_the_previous_file(tmp_path, eolo):
         write_sortie(path, broken)
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["t1.mcap"]
+
+
+# --- lengths and offsets decoded from the file are checked before use ------------------------
+
+def _records(data: bytes):
+    """(byte offset, opcode, content length) of each top-level record up to DataEnd."""
+    position = 8
+    while True:
+        opcode, length = struct.unpack_from("<BQ", data, position)
+        yield position, opcode, length
+        if opcode == Opcode.DATA_END:
+            return
+        position += 9 + length
+
+
+def _restamp_data_crc(data: bytearray) -> bytes:
+    """Write the data-section CRC of ``data`` as it now is into its DataEnd: a file whose every
+    CRC passes, damaged only where a test put it (as a buggy writer would leave it)."""
+    position = [p for p, opcode, _ in _records(data) if opcode == Opcode.DATA_END][0]
+    struct.pack_into("<I", data, position + 9, zlib.crc32(data[:position]))
+    return bytes(data)
+
+
+def _first_message_index(data: bytes) -> int:
+    return next(p for p, opcode, _ in _records(data) if opcode == Opcode.MESSAGE_INDEX)
+
+
+@pytest.mark.parametrize("offset, problem", [
+    (760_000_000_000, r"its message index gives offset 760000000000; expected at most \d+"),  # the issue's IndexError
+    (2 ** 63 + 8, r"its message index gives offset 9223372036854775816; expected at most"),  # negative as int64
+    (2 ** 64 - 1, r"its message index gives offset 18446744073709551615; expected at most"),
+    (1, r"its message index points at byte 1, which is not the start of a message record"),
+])
+def test_a_message_index_offset_outside_the_chunk_is_refused(tmp_path, eolo, offset, problem):
+    path = write_sortie(tmp_path / "t1.mcap", make_sortie(eolo.channel_names, n=200))
+    data = bytearray(path.read_bytes())
+    index = _first_message_index(data)  # channel 1 (/controls) of the first chunk
+    struct.pack_into("<Q", data, index + 9 + 6 + 16 * 3 + 8, offset)  # its 4th (time, offset) pair's offset
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(_restamp_data_crc(data))
+    with pytest.raises(SortieFileError, match=rf"bad.mcap: chunk at byte \d+, channel 1 \(/controls\): {problem}"):
+        read_sortie(bad)
+
+
+def test_a_message_index_pointing_at_another_channels_message_is_refused(tmp_path, eolo):
+    path = write_sortie(tmp_path / "t1.mcap", make_sortie(eolo.channel_names, n=200))
+    data = bytearray(path.read_bytes())
+    index = _first_message_index(data)  # channel 1's, then channel 2's (/air_data)
+    air_data = next(p for p, opcode, _ in _records(data) if opcode == Opcode.MESSAGE_INDEX and p > index)
+    struct.pack_into("<Q", data, index + 9 + 6 + 8, *struct.unpack_from("<Q", data, air_data + 9 + 6 + 8))
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(_restamp_data_crc(data))
+    with pytest.raises(SortieFileError, match=r"channel 1 \(/controls\): its message index points at a message of "
+                                              r"channel 2"):
+        read_sortie(bad)
+
+
+def test_a_message_index_whose_count_disagrees_with_its_length_is_refused(tmp_path, eolo):
+    path = write_sortie(tmp_path / "t1.mcap", make_sortie(eolo.channel_names, n=200))
+    data = bytearray(path.read_bytes())
+    index = _first_message_index(data)
+    nbytes, = struct.unpack_from("<I", data, index + 9 + 2)
+    struct.pack_into("<I", data, index + 9 + 2, nbytes - 16)  # one pair fewer than the record holds
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(_restamp_data_crc(data))
+    with pytest.raises(SortieFileError, match=r"message index of chunk 0, channel 1 .*declares \d+; expected a whole "
+                                              r"number of 16-byte"):
+        read_sortie(bad)
+
+
+# Too short; past the chunk's end; past it too, but back in range if wrapped as int64.
+@pytest.mark.parametrize("length", [3, 2 ** 64 - 1, 2 ** 63 - 1])
+def test_a_message_length_past_the_chunk_is_refused(tmp_path, length):
+    """Inside a chunk (its own CRC guards it in our files; another writer may set none)."""
+    from mcap.records import Schema
+
+    from flexid.data.sortie_file import _MESSAGE_HEADER, _gather, _Layout, _Topic
+
+    columns = ["p_dps", "q_dps"]
+    schema = Schema(id=1, name="flexid.Imu", encoding="protobuf",
+                    data=descriptor_pb2.FileDescriptorSet(file=[_file_descriptor("/imu", columns)]).SerializeToString())
+    topic = _Topic.from_schema("/imu", schema, "x.mcap")
+    layout = _Layout.for_fields(list(enumerate(columns, start=1)))
+    messages = np.zeros(4, dtype=[("header", _MESSAGE_HEADER), ("payload", "u1", (layout.payload_bytes,))])
+    messages["header"]["opcode"], messages["header"]["channel_id"] = Opcode.MESSAGE, 1
+    messages["header"]["length"] = _MESSAGE_HEADER.itemsize - 9 + layout.payload_bytes
+    messages["header"]["length"][2] = length
+    raw = np.frombuffer(messages.tobytes(), dtype=np.uint8)
+    offsets = np.arange(4, dtype=np.uint64) * np.uint64(messages.itemsize)
+    with pytest.raises(SortieFileError, match=rf"x.mcap: chunk at byte 7, channel 1 \(/imu\): the message at byte "
+                                              rf"{2 * messages.itemsize} claims {length} bytes; expected 22 to \d+"):
+        _gather(raw, offsets, 1, topic, "x.mcap", chunk_offset=7)
+
+
+def test_damaged_metadata_fails_the_data_section_crc_and_a_file_without_one_still_reads(tmp_path, eolo):
+    """Metadata, schemas, channels and message indexes carry no CRC of their own: the data
+    section's, in DataEnd, covers them. A file that stores none (0) is read without it."""
+    path = write_sortie(tmp_path / "t1.mcap", make_sortie(eolo.channel_names, n=200))
+    data = path.read_bytes()
+    assert data.count(b"8.87") == 1
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(data.replace(b"8.87", b"9.87"))  # configuration.mass_kg, still valid JSON
+    with pytest.raises(SortieFileError, match=r"bad.mcap: fails its data-section CRC check \(stored 0x[0-9a-f]{8}, "
+                                              r"computed 0x[0-9a-f]{8}\) while every chunk passes its own"):
+        read_sortie(bad)
+    position = [p for p, opcode, _ in _records(data) if opcode == Opcode.DATA_END][0]
+    unstamped = tmp_path / "no_crc.mcap"
+    unstamped.write_bytes(data[:position + 9] + b"\0\0\0\0" + data[position + 13:])
+    back = read_sortie(unstamped)
+    np.testing.assert_array_equal(back.frame.to_numpy(), read_sortie(path).frame.to_numpy())
+    assert back.metadata == read_sortie(path).metadata
+
+
+@pytest.mark.parametrize("fs, problem", [("fast", "fs_hz = 'fast'"), (0, "fs_hz = 0"), (-100.0, "fs_hz = -100.0")])
+def test_a_sample_rate_that_is_not_a_positive_number_is_refused(tmp_path, fs, problem):
+    path = tmp_path / "foreign.mcap"
+    write_with_stock_writer(path, np.arange(50) / FS, np.zeros((50, len(IMU))), IMU, fs=fs)
+    with pytest.raises(SortieFileError, match=rf"foreign.mcap: metadata {problem}; expected a positive number"):
+        read_sortie(path)

@@ -16,8 +16,9 @@ from omegaconf import OmegaConf
 from flexid.config import compose
 from flexid.data.channels import load_channel_set
 from flexid.errors import ConfigError
-from flexid.evaluation.evaluate import METRIC_COLUMNS, LeakWarning, evaluate
-from tests.helpers.campaign import random_walk_frame, train_tiny_run, write_campaign, write_tiny_campaign
+from flexid.evaluation.evaluate import METRIC_COLUMNS, LeakWarning, evaluate, near_copies, one_step_noise_floor
+from tests.helpers.campaign import (TINY_LAYOUT, TINY_SPLIT, random_walk_frame, train_tiny_run, write_campaign,
+                                    write_tiny_campaign)
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning", "ignore::UserWarning:lightning.*")
 
@@ -65,11 +66,24 @@ def test_evaluation_scores_every_mode_on_the_same_samples(trained_runs, model):
     assert segment["te1", "network"] == one_step["te1", "network"]  # free-run covers the whole segment
     # the noise floor comes from the sorties' metadata
     assert np.allclose(metrics[metrics.channel == "q_dps"].noise_sigma, 0.5)
+    assert any(note.startswith("one-step noise floor: mean NRMSE") for note in evaluation.notes)
     # persistence is the baseline the skills refer to: its own skill against itself is undefined
     persistence = metrics[(metrics.predictor == "persistence") & (metrics.channel != "mean")]
     assert persistence.skill_vs_persistence.isna().all()
     network = metrics[(metrics.predictor == "network") & (metrics.channel == "q_dps")]
     assert network.skill_vs_persistence.notna().all() and network.skill_vs_arx.notna().all()
+
+
+def test_the_one_step_noise_floor_is_the_mean_of_sigma_over_each_outputs_spread():
+    # two outputs: std 4 with σ 1 and std 10 with σ 2 (std = RMSE / NRMSE) -> (0.25 + 0.2) / 2
+    rows = [{"mode": "one_step", "sortie": "all", "predictor": "network", "channel": c, "rmse": rmse,
+             "nrmse": nrmse, "noise_sigma": sigma} for c, rmse, nrmse, sigma in (("a", 2.0, 0.5, 1.0),
+                                                                                 ("b", 1.0, 0.1, 2.0))]
+    rows.append({**rows[0], "channel": "mean", "noise_sigma": np.nan})
+    rows.append({**rows[0], "sortie": "te1", "noise_sigma": 9.0})  # a single sortie's row is not the pooled one
+    assert one_step_noise_floor(pd.DataFrame(rows)) == pytest.approx(0.225)
+    rows[1]["noise_sigma"] = np.nan  # a sortie that does not give an output's σ: no floor
+    assert np.isnan(one_step_noise_floor(pd.DataFrame(rows)))
 
 
 # Class paths as flexid 0.1.0 wrote them into checkpoints, before the package was laid out by
@@ -104,6 +118,40 @@ def test_a_leaked_test_sortie_is_detected(trained_runs):
     from flexid.evaluation.report import report_markdown
 
     assert "LEAKED" in report_markdown(evaluation) and "not a generalization score" in report_markdown(evaluation)
+
+
+def test_near_copies_pair_a_fed_back_column_with_a_measured_one_that_copies_it():
+    rng = np.random.default_rng(0)
+    rows = np.cumsum(rng.normal(size=(2000, 4)), axis=0)
+    rows[:, 3] = 2.0 * rows[:, 0] + rng.normal(0, 0.01 * rows[:, 0].std(), 2000)  # column 3 copies output 0
+    names, whole = ["az", "q", "elevator", "a10z"], np.array([[0, 2000]])
+    expected = f"az ~ a10z (corr {np.corrcoef(rows[:, 0], rows[:, 3])[0, 1]:.4f})"
+    assert near_copies(rows, whole, names, fed_back=[0, 1]) == [expected]
+    assert near_copies(rows, whole, names, fed_back=[0, 3]) == []  # both predicted in free-run: no measured copy
+    rows[:, 2] = 1.0  # a constant input correlates with nothing, and is no error
+    assert near_copies(rows[:, :3], whole, names[:3], fed_back=[0, 1]) == []
+    # two segments at far-apart levels: pooled, q and elevator would correlate at 1; within segments they do not
+    levels = np.cumsum(rng.normal(size=(2000, 2)), axis=0)
+    levels[1000:] += 1e4
+    assert abs(np.corrcoef(levels.T)[0, 1]) > 0.99
+    assert near_copies(levels, np.array([[0, 1000], [1000, 2000]]), ["q", "elevator"], fed_back=[0]) == []
+
+
+def test_the_report_flags_an_output_whose_copy_free_run_feeds_measured(trained_runs, tmp_path):
+    campaign, runs = trained_runs
+    evaluation = evaluate(evaluate_config(runs["ffnn"]))
+    assert not [note for note in evaluation.notes if note.startswith("NEAR-COPIES")]  # independent random walks
+    channels = load_channel_set("eolo")
+    frames = {}
+    for sortie_id, spec in TINY_LAYOUT.items():
+        frame = random_walk_frame(channels.channel_names, **spec)
+        frame["a10z_mps2"] = frame["az_mps2"] + np.random.default_rng(spec["seed"]).normal(0, 0.05, len(frame))
+        frames[sortie_id] = frame
+    copied = write_campaign(tmp_path / "copied", frames, TINY_SPLIT,
+                            metadata={"noise_sigma": {n: 0.5 for n in channels.outputs}})
+    run = train_tiny_run(copied, tmp_path / "run", "model=ffnn", "data.window=1")
+    flags = [note for note in evaluate(evaluate_config(run)).notes if note.startswith("NEAR-COPIES")]
+    assert len(flags) == 1 and "az_mps2 ~ a10z_mps2 (corr " in flags[0], flags
 
 
 def test_bad_input_is_a_clear_error(trained_runs, tmp_path):

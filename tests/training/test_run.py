@@ -260,6 +260,19 @@ def test_a_linear_skip_is_the_training_windows_least_squares_arx_kept_fixed(camp
         assert torch.equal(reloaded(x), module.eval()(x))
 
 
+def test_a_trained_linear_skip_starts_from_the_least_squares_arx_and_moves_with_the_network(campaign, tmp_path):
+    from flexid.models.linear import LinearARX
+
+    metrics, module = train_in_process(tmp_path / "run", campaign, "debug=fast", "linear_skip=true",
+                                       "train_linear_skip=true", "data.window=2", "optim.optimizer.lr=1e-2")
+    assert module.model.linear.linear.weight.requires_grad and np.isfinite(metrics["val/rmse_norm/mean"])
+    datamodule = module.trainer.datamodule
+    fitted = LinearARX.fit([datamodule.gather("train", np.arange(datamodule.num_windows("train")))])
+    moved = (module.model.linear.linear.weight - fitted.linear.weight).abs().max()
+    # trained from the fit, not replaced: Adam moves a weight by about lr at most per step (5 steps)
+    assert 0 < moved <= 1.1 * 5 * 1e-2
+
+
 def test_an_lstm_trained_by_simulation_error_is_evaluated_with_the_state_handling_it_was_trained_with(campaign,
                                                                                                       tmp_path):
     from flexid.config import compose as flexid_compose
@@ -399,6 +412,8 @@ BAD_SETTINGS = {
                                                   "loss=sequence trains a recurrent model"),
     "a linear skip under a recurrent model": (["model=lstm", "linear_skip=true"],
                                               "linear_skip=true trains a fixed-window network"),
+    "a trained linear skip without the linear skip": (["train_linear_skip=true"],
+                                                       "set linear_skip=true as well"),
     "a state-space model trained one step ahead": (["model=subnet", "loss=one_step"],
                                                    "model=subnet learns its state transition only from rollouts"),
 }
@@ -420,6 +435,7 @@ def test_invalid_settings_fail_at_start_up_with_a_clear_message(campaign, tmp_pa
     errors = [line for line in stderr.splitlines() if line.startswith("flexid-train: error: ")]
     assert len(errors) == 1 and expected in errors[0], stderr
     assert not (tmp_path / "run" / "checkpoints").exists()  # failed before training began
+    assert not (tmp_path / "run" / "flexid-train.lock").exists()  # and let go of its run folder
 
 
 def test_the_command_line_reports_a_bad_setting_without_a_traceback(tmp_path):
@@ -432,12 +448,6 @@ def test_the_command_line_reports_a_bad_setting_without_a_traceback(tmp_path):
 
 # ---- resume ----------------------------------------------------------------------------------------
 
-def in_epoch(checkpoint) -> int:
-    """Training batches of its epoch a checkpoint had run (optimizer steps taken) when saved mid-epoch.
-    ("ready", not "completed": a step checkpoint is written before its batch counts as completed.)"""
-    return checkpoint["loops"]["fit_loop"]["epoch_loop.batch_progress"]["current"]["ready"]
-
-
 def _training_batches(campaign: Path, batch_size: int) -> int:
     from hydra.utils import instantiate
 
@@ -449,42 +459,76 @@ def _training_batches(campaign: Path, batch_size: int) -> int:
 
 
 def test_a_killed_run_resumes_from_its_last_checkpoint(campaign, tmp_path):
+    """Default settings: last.ckpt is rewritten at every epoch's end, so a run killed outright
+    (SIGKILL: no clean-up, its run folder's lock left behind) resumes from the last epoch it
+    finished, takes the stale lock over, and trains every remaining batch once."""
+    from flexid.training.run_lock import LOCK_NAME
+
     run_dir, record = tmp_path / "run", tmp_path / "record"
-    args = [*data_args(campaign), f"hydra.run.dir={run_dir}", "data.batch_size=16", "trainer.max_epochs=2",
-            "callbacks.model_checkpoint.every_n_train_steps=2",
+    args = [*data_args(campaign), f"hydra.run.dir={run_dir}", "data.batch_size=16", "trainer.max_epochs=3",
             "+callbacks.record._target_=tests.helpers.recording.RecordTraining", f"+callbacks.record.out_dir={record}"]
     last = run_dir / "checkpoints" / "last.ckpt"
     run = flexid_train(tmp_path, *args, wait=False)
-    # conf/callbacks/default.yaml's unmonitored resume_checkpoint writes last.ckpt every 2 steps
-    # from the first epoch on; kill the run as soon as one written mid-epoch is on disk.
-    killed, seen = False, None
+    # Kill the run as soon as its first epoch's last.ckpt is on disk (Lightning writes it whole:
+    # a temp file, then a rename), two epochs before it would end.
     deadline = time.monotonic() + 240
-    while run.poll() is None and time.monotonic() < deadline:
-        stamp = last.stat().st_mtime_ns if last.exists() else None
-        if stamp is not None and stamp != seen:
-            seen = stamp
-            if in_epoch(torch.load(last, map_location="cpu", weights_only=True)) > 0:
-                os.killpg(run.pid, signal.SIGKILL)
-                killed = True
-                break
+    while run.poll() is None and not last.exists() and time.monotonic() < deadline:
         time.sleep(0.01)
+    killed = run.poll() is None and last.exists()
+    if killed:
+        os.killpg(run.pid, signal.SIGKILL)
     run.wait()
     stderr = (tmp_path / "stderr.log").read_text()
-    assert killed, f"no mid-epoch checkpoint before the run ended (rc {run.returncode}):\n{stderr[-3000:]}"
+    assert killed, f"no last.ckpt before the run ended (rc {run.returncode}):\n{stderr[-3000:]}"
     assert run.returncode == -signal.SIGKILL and not (record / "rank0.json").exists()
-    saved = torch.load(last, map_location="cpu", weights_only=True)  # a step or two on from the one seen
+    assert (run_dir / LOCK_NAME).is_file()  # left behind, naming a PID now dead
+    saved = torch.load(last, map_location="cpu", weights_only=True)  # an epoch on from the one seen, at most
     steps_per_epoch = _training_batches(campaign, batch_size=16)
-    assert saved["global_step"] == saved["epoch"] * steps_per_epoch + in_epoch(saved)
-    assert 0 < in_epoch(saved) < steps_per_epoch  # killed mid-epoch
+    assert saved["global_step"] == (saved["epoch"] + 1) * steps_per_epoch  # written at an epoch's end
+    assert saved["epoch"] < 2  # before the run's last epoch ended
 
     resumed = flexid_train(tmp_path, *args, "ckpt_path=last")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "took over a stale lock" in resumed.stderr + resumed.stdout
+    assert not (run_dir / LOCK_NAME).exists()  # released at the end
     seen_by_resumed = json.loads((record / "rank0.json").read_text())
     assert seen_by_resumed["start_global_step"] == saved["global_step"] > 0
-    assert seen_by_resumed["start_epoch"] == saved["epoch"]
-    assert seen_by_resumed["end_epoch"] == 2  # max_epochs reached
-    assert seen_by_resumed["end_global_step"] == 2 * steps_per_epoch  # no batch trained twice or skipped
-    assert seen_by_resumed["batches"] == 2 * steps_per_epoch - saved["global_step"]
+    assert seen_by_resumed["end_epoch"] == 3  # max_epochs reached
+    assert seen_by_resumed["end_global_step"] == 3 * steps_per_epoch  # no batch trained twice or skipped
+    assert seen_by_resumed["batches"] == 3 * steps_per_epoch - saved["global_step"]
+
+
+# ---- one writer per run folder -------------------------------------------------------------------
+
+def test_a_second_run_into_a_running_runs_folder_is_refused_naming_its_pid(campaign, tmp_path, monkeypatch, capsys):
+    """The first run holds its folder's lock while it trains; a second flexid-train into the same
+    hydra.run.dir stops at start-up, naming the first's PID, and the first goes on. (A stale lock,
+    left by a killed run, is taken over: test_a_killed_run_resumes_from_its_last_checkpoint.)"""
+    from flexid.cli.train import main
+    from flexid.training.run_lock import LOCK_NAME
+
+    run_dir = tmp_path / "run"
+    lock = run_dir / LOCK_NAME
+    first = flexid_train(tmp_path, *data_args(campaign), f"hydra.run.dir={run_dir}", "trainer.max_epochs=1000",
+                         "callbacks.early_stopping.patience=1000", wait=False)
+    try:
+        deadline = time.monotonic() + 240  # the lock comes before anything training writes
+        while first.poll() is None and not lock.exists() and not (run_dir / "tensorboard").exists() \
+                and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert first.poll() is None and lock.exists(), (tmp_path / "stderr.log").read_text()[-3000:]
+        monkeypatch.setattr(sys, "argv", ["flexid-train", *data_args(campaign), f"hydra.run.dir={run_dir}",
+                                          "debug=fast"])
+        with pytest.raises(SystemExit) as exit_info:
+            main()
+        stderr = capsys.readouterr().err
+        assert exit_info.value.code == 2, stderr
+        errors = [line for line in stderr.splitlines() if line.startswith("flexid-train: error: ")]
+        assert len(errors) == 1 and f"is in use: flexid-train PID {first.pid} on " in errors[0], stderr
+        assert first.poll() is None and json.loads(lock.read_text())["pid"] == first.pid  # the first goes on
+    finally:
+        os.killpg(first.pid, signal.SIGKILL)
+        first.wait()
 
 
 # ---- multirun and sweeps; what a run folder holds ---------------------------------------------------

@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 import zstandard
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -191,6 +192,7 @@ class _Topic:
             for file_proto in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
                 pool.Add(file_proto)
             descriptor = pool.FindMessageTypeByName(schema.name)
+            message_class = message_factory.GetMessageClass(descriptor)
         except Exception as err:
             raise SortieFileError(path, f"topic {topic}: schema '{schema.name}' cannot be loaded ({err})") from None
         numbered = sorted((f.number, f.name) for f in descriptor.fields if f.type in _NUMERIC_TYPES)
@@ -199,15 +201,21 @@ class _Topic:
             topic=topic,
             fields=tuple(name for _, name in numbered),
             layout=_Layout.for_fields(numbered) if all_double else None,
-            message_class=message_factory.GetMessageClass(descriptor),
+            message_class=message_class,
         )
 
-    def decode_slow(self, payloads: list[bytes]) -> np.ndarray:
-        """Through protobuf, for payloads that are not in the fixed layout. Absent fields -> NaN."""
+    def decode_slow(self, payloads: list[bytes], path, where: str) -> np.ndarray:
+        """Through protobuf, for payloads that are not in the fixed layout. Absent fields -> NaN.
+        ``where`` (e.g. "chunk at byte 1882") names the messages in the error for a bad payload."""
         values = np.full((len(payloads), len(self.fields)), np.nan)
         message = self.message_class()
         for i, payload in enumerate(payloads):
-            message.ParseFromString(payload)
+            try:
+                message.ParseFromString(payload)
+            except DecodeError as err:
+                raise SortieFileError(path, f"{where}, topic {self.topic}: message {i} is not a valid "
+                                            f"'{self.message_class.DESCRIPTOR.full_name}' protobuf ({err})",
+                                      RECOVER_HINT) from None
             for k, name in enumerate(self.fields):
                 if message.HasField(name):
                     values[i, k] = getattr(message, name)
@@ -412,6 +420,9 @@ class _Scan:
     end_offset: int = 0  # where the scan stopped
     stop_reason: str | None = None  # None: reached DataEnd cleanly
     cut_chunk_times: tuple[int, int] | None = None  # (t0, t1) ns of a chunk the file ends inside
+    # DataEnd's CRC of every byte before it, against the bytes read: None when the file stores
+    # none (0: other writers' default) or the scan was not strict.
+    data_crc: tuple[int, int] | None = None  # (stored, computed)
 
 
 def _scan(data: memoryview, path, strict: bool) -> _Scan:
@@ -436,6 +447,12 @@ def _scan(data: memoryview, path, strict: bool) -> _Scan:
         try:
             if opcode == Opcode.DATA_END:
                 scan.end_offset = content_start + length
+                # The chunks carry CRCs of their own; schemas, channels, metadata and message
+                # indexes do not. DataEnd's data-section CRC covers them (and every other byte
+                # before it), so a damaged record outside the chunks cannot be read back silently.
+                stored = struct.unpack_from("<I", content, 0)[0]
+                if strict and stored:
+                    scan.data_crc = (stored, zlib.crc32(data[:position]))
                 return scan
             if opcode == Opcode.SCHEMA:
                 schema = Schema.read(stream)
@@ -456,8 +473,17 @@ def _scan(data: memoryview, path, strict: bool) -> _Scan:
                 scan.chunks.append((position, Chunk.read(stream)))
             elif opcode == Opcode.MESSAGE_INDEX and scan.chunks:
                 channel_id, nbytes = struct.unpack_from("<HI", content, 0)
-                pairs = np.frombuffer(content, dtype="<u8", count=nbytes // 8, offset=6).reshape(-1, 2)
-                scan.message_indexes.setdefault(len(scan.chunks) - 1, {})[channel_id] = pairs[:, 1]
+                # The record is its channel, the array's byte count, then (log_time, offset)
+                # pairs, nothing else: a count that disagrees with the record's length is damage.
+                if nbytes != length - 6 or nbytes % 16:
+                    if strict:
+                        raise SortieFileError(path, f"message index of chunk {len(scan.chunks) - 1}, channel {channel_id}"
+                                                    f" (byte {position}): holds {length - 6} bytes of entries but declares "
+                                                    f"{nbytes}; expected a whole number of 16-byte (time, offset) pairs",
+                                              RECOVER_HINT)
+                else:  # recovering: a bad index is left out (chunks are walked, not indexed, then)
+                    pairs = np.frombuffer(content, dtype="<u8", count=nbytes // 8, offset=6).reshape(-1, 2)
+                    scan.message_indexes.setdefault(len(scan.chunks) - 1, {})[channel_id] = pairs[:, 1]
             elif opcode == Opcode.MESSAGE:
                 channel_id, seq, log_time, _ = struct.unpack_from("<HIQQ", content, 0)
                 scan.loose_messages.append((channel_id, seq, log_time, bytes(content[22:])))
@@ -481,21 +507,28 @@ def _scan(data: memoryview, path, strict: bool) -> _Scan:
     return scan
 
 
-def _summary_channels(data: memoryview, scan: _Scan) -> None:
+def _summary_channels(data: memoryview, scan: _Scan, path) -> None:
     """Schema and channel records repeated in the summary section. Writers that put them only
     inside the first chunk (the stock mcap Writer does) repeat them here."""
-    position = scan.end_offset
-    while position + _RECORD_PREFIX <= len(data) - len(MAGIC):
+    position, end = scan.end_offset, len(data) - len(MAGIC)
+    while position + _RECORD_PREFIX <= end:
         opcode, length = struct.unpack_from("<BQ", data, position)
+        if length > end - position - _RECORD_PREFIX:
+            raise SortieFileError(path, f"summary record (opcode 0x{opcode:02x}) at byte {position} claims {length} "
+                                        f"bytes; only {end - position - _RECORD_PREFIX} remain before the closing magic")
         content = data[position + _RECORD_PREFIX:position + _RECORD_PREFIX + length]
         if opcode == Opcode.FOOTER:
             return
-        if opcode == Opcode.SCHEMA:
-            schema = Schema.read(ReadDataStream(io.BytesIO(content)))
-            scan.schemas.setdefault(schema.id, schema)
-        elif opcode == Opcode.CHANNEL:
-            channel = Channel.read(ReadDataStream(io.BytesIO(content)))
-            scan.channels.setdefault(channel.id, channel)
+        try:
+            if opcode == Opcode.SCHEMA:
+                schema = Schema.read(ReadDataStream(io.BytesIO(content)))
+                scan.schemas.setdefault(schema.id, schema)
+            elif opcode == Opcode.CHANNEL:
+                channel = Channel.read(ReadDataStream(io.BytesIO(content)))
+                scan.channels.setdefault(channel.id, channel)
+        except Exception as err:  # fields that do not parse: mcap raises struct, EOF and Unicode errors
+            raise SortieFileError(path, f"summary record (opcode 0x{opcode:02x}) at byte {position} does not parse "
+                                        f"({type(err).__name__}: {err})") from None
         position += _RECORD_PREFIX + length
 
 
@@ -513,20 +546,47 @@ def _open_bytes(path) -> memoryview:
     return memoryview(data)
 
 
+def _zstd_decompress(data: bytes, size: int, path, offset: int) -> bytes:
+    """A zstd frame that should hold ``size`` bytes. zstd allocates the size the frame header
+    claims (or, when it claims none, ``size``) before decompressing: a damaged header must not
+    make it try to allocate terabytes."""
+    claimed = zstandard.frame_content_size(data)
+    if claimed >= 0 and claimed != size:
+        raise SortieFileError(path, f"chunk at byte {offset} is corrupted (its zstd frame holds {claimed} bytes, "
+                                    f"the chunk header says {size})", RECOVER_HINT)
+    if claimed >= 0:
+        return zstandard.ZstdDecompressor().decompress(data)
+    # No size in the frame (another writer): read it in bounded pieces, one byte past ``size``
+    # at most, so a wrong size in the chunk header costs no more memory than the data.
+    pieces, total = [], 0
+    with zstandard.ZstdDecompressor().stream_reader(data) as reader:
+        while total <= size and (piece := reader.read(min(size + 1 - total, 1 << 20))):
+            pieces.append(piece)
+            total += len(piece)
+    return b"".join(pieces)
+
+
 def _decompress(chunk: Chunk, path, offset: int) -> bytes:
     try:
         if chunk.compression == "zstd":
-            raw = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+            raw = _zstd_decompress(chunk.data, chunk.uncompressed_size, path, offset)
         elif chunk.compression == "":
             raw = bytes(chunk.data)
         elif chunk.compression == "lz4":
-            import lz4.frame  # optional: only other writers use it
-
+            try:
+                import lz4.frame  # optional: only other writers use it
+            except ImportError:
+                raise SortieFileError(path, f"chunk at byte {offset} is lz4-compressed; reading it needs the lz4 "
+                                            f"package (pip install lz4)") from None
             raw = lz4.frame.decompress(chunk.data)
         else:
-            raise SortieFileError(path, f"chunk at byte {offset}: unsupported compression '{chunk.compression}'")
+            raise SortieFileError(path, f"chunk at byte {offset}: unsupported compression '{chunk.compression}', "
+                                        f"expected 'zstd', 'lz4' or none")
     except zstandard.ZstdError as err:
         raise SortieFileError(path, f"chunk at byte {offset} is corrupted (zstd: {err})", RECOVER_HINT) from None
+    except (RuntimeError, ValueError, MemoryError) as err:  # lz4's errors; a frame too large to allocate
+        raise SortieFileError(path, f"chunk at byte {offset} is corrupted ({chunk.compression}: "
+                                    f"{type(err).__name__}: {err})", RECOVER_HINT) from None
     if len(raw) != chunk.uncompressed_size:
         raise SortieFileError(path, f"chunk at byte {offset} is corrupted (decompressed to {len(raw)} bytes, expected {chunk.uncompressed_size})", RECOVER_HINT)
     if chunk.uncompressed_crc and zlib.crc32(raw) != chunk.uncompressed_crc:
@@ -534,7 +594,7 @@ def _decompress(chunk: Chunk, path, offset: int) -> bytes:
     return raw
 
 
-def _walk_chunk(raw: bytes) -> tuple[dict[int, list[int]], list[Schema], list[Channel]]:
+def _walk_chunk(raw: bytes, path, chunk_offset: int) -> tuple[dict[int, list[int]], list[Schema], list[Channel]]:
     """Message offsets per channel by walking a chunk's records (for chunks without indexes),
     plus any schema or channel records inside it (other writers put them there)."""
     offsets: dict[int, list[int]] = {}
@@ -542,13 +602,20 @@ def _walk_chunk(raw: bytes) -> tuple[dict[int, list[int]], list[Schema], list[Ch
     position = 0
     while position + _RECORD_PREFIX <= len(raw):
         opcode, length = struct.unpack_from("<BQ", raw, position)
+        if length > len(raw) - position - _RECORD_PREFIX:
+            raise SortieFileError(path, f"chunk at byte {chunk_offset}: record (opcode 0x{opcode:02x}) at byte {position} "
+                                        f"of the chunk claims {length} bytes; the chunk holds {len(raw)}", RECOVER_HINT)
         content = raw[position + _RECORD_PREFIX:position + _RECORD_PREFIX + length]
-        if opcode == Opcode.MESSAGE:
-            offsets.setdefault(struct.unpack_from("<H", content, 0)[0], []).append(position)
-        elif opcode == Opcode.SCHEMA:
-            schemas.append(Schema.read(ReadDataStream(io.BytesIO(content))))
-        elif opcode == Opcode.CHANNEL:
-            channels.append(Channel.read(ReadDataStream(io.BytesIO(content))))
+        try:
+            if opcode == Opcode.MESSAGE:
+                offsets.setdefault(struct.unpack_from("<H", content, 0)[0], []).append(position)
+            elif opcode == Opcode.SCHEMA:
+                schemas.append(Schema.read(ReadDataStream(io.BytesIO(content))))
+            elif opcode == Opcode.CHANNEL:
+                channels.append(Channel.read(ReadDataStream(io.BytesIO(content))))
+        except Exception as err:  # fields that do not parse: mcap raises struct, EOF and Unicode errors
+            raise SortieFileError(path, f"chunk at byte {chunk_offset}: record (opcode 0x{opcode:02x}) at byte {position} "
+                                        f"of the chunk does not parse ({type(err).__name__}: {err})", RECOVER_HINT) from None
         position += _RECORD_PREFIX + length
     return offsets, schemas, channels
 
@@ -560,19 +627,29 @@ class _TopicData:
     values: list[np.ndarray] = field(default_factory=list)
 
 
-def _gather(raw: np.ndarray, offsets: np.ndarray, topic: _Topic, path, chunk_offset: int):
+def _gather(raw: np.ndarray, offsets: np.ndarray, channel_id: int, topic: _Topic, path, chunk_offset: int):
     """All messages of one channel in one decompressed chunk -> (sequence, log_time, values).
 
     ``offsets`` (sorted) come from the MessageIndex. When they are evenly spaced, as in files
     written here, headers and payloads are strided views of the chunk: no copy, no index arrays.
+    The index lies outside the chunk's CRC, so every offset and every message length is checked
+    against the chunk before it is used.
     """
-    offsets = np.asarray(offsets, dtype=np.int64)
+    offsets = np.asarray(offsets)
     n = offsets.size
     if n == 0:
         return None
     header_bytes = _MESSAGE_HEADER.itemsize
-    if offsets[-1] + header_bytes > raw.size or (raw[offsets] != Opcode.MESSAGE).any():
-        raise SortieFileError(path, f"chunk at byte {chunk_offset}: its message index points outside its messages", RECOVER_HINT)
+    where = f"chunk at byte {chunk_offset}, channel {channel_id} ({topic.topic})"
+    # Checked in Python ints: an offset of 2**63 or more would wrap negative as int64.
+    if int(offsets.max()) > raw.size - header_bytes:
+        raise SortieFileError(path, f"{where}: its message index gives offset {int(offsets.max())}; expected at most "
+                                    f"{raw.size - header_bytes} (the chunk holds {raw.size} bytes)", RECOVER_HINT)
+    offsets = offsets.astype(np.int64)
+    if (raw[offsets] != Opcode.MESSAGE).any():
+        bad = int(offsets[np.flatnonzero(raw[offsets] != Opcode.MESSAGE)[0]])
+        raise SortieFileError(path, f"{where}: its message index points at byte {bad}, which is not the start of a "
+                                    f"message record", RECOVER_HINT)
     steps = np.diff(offsets)
     stride = int(steps[0]) if n > 1 else header_bytes
     evenly = n == 1 or (stride >= header_bytes and (steps == stride).all())
@@ -580,9 +657,20 @@ def _gather(raw: np.ndarray, offsets: np.ndarray, topic: _Topic, path, chunk_off
         headers = np.ndarray((n,), dtype=_MESSAGE_HEADER, buffer=raw, offset=int(offsets[0]), strides=(stride,))
     else:
         headers = raw[offsets[:, None] + np.arange(header_bytes)].reshape(-1).view(_MESSAGE_HEADER)
-    payload_len = headers["length"].astype(np.int64) - (header_bytes - _RECORD_PREFIX)
-    if (payload_len < 0).any() or (offsets + header_bytes + payload_len > raw.size).any():
-        raise SortieFileError(path, f"chunk at byte {chunk_offset}: a message runs past the chunk's end", RECOVER_HINT)
+    if (headers["channel_id"] != channel_id).any():
+        bad = int(headers["channel_id"][np.flatnonzero(headers["channel_id"] != channel_id)[0]])
+        raise SortieFileError(path, f"{where}: its message index points at a message of channel {bad}", RECOVER_HINT)
+    # A message record's length counts its fixed fields (channel .. publish_time) and its payload.
+    # Compared as unsigned, before any subtraction: a length near 2**64 must not wrap into range.
+    lengths, fixed = headers["length"], np.uint64(header_bytes - _RECORD_PREFIX)
+    longest = (raw.size - offsets).astype(np.uint64) - np.uint64(_RECORD_PREFIX)  # up to the chunk's end
+    bad = (lengths < fixed) | (lengths > longest)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise SortieFileError(path, f"{where}: the message at byte {int(offsets[i])} claims {int(lengths[i])} bytes; "
+                                    f"expected {int(fixed)} to {int(longest[i])} (its header, then a payload that ends "
+                                    f"within the chunk)", RECOVER_HINT)
+    payload_len = lengths.astype(np.int64) - int(fixed)
     values = None
     layout = topic.layout
     if layout is not None and (payload_len == layout.payload_bytes).all():
@@ -594,7 +682,8 @@ def _gather(raw: np.ndarray, offsets: np.ndarray, topic: _Topic, path, chunk_off
         values = layout.decode(payload)
     if values is None:
         start = offsets + header_bytes
-        values = topic.decode_slow([raw[a:a + m].tobytes() for a, m in zip(start, payload_len)])
+        values = topic.decode_slow([raw[a:a + m].tobytes() for a, m in zip(start, payload_len)], path,
+                                   f"chunk at byte {chunk_offset}")
     return headers["sequence"].astype(np.int64), headers["log_time"].astype(np.int64), values
 
 
@@ -612,23 +701,31 @@ def _topics(scan: _Scan, path) -> dict[int, _Topic]:
 
 def _collect(scan: _Scan, path, strict: bool, report: "RecoveryReport | None" = None):
     """Decode every chunk into per-topic arrays. Non-strict: skip damaged chunks, noting them."""
+    def damaged(number: int, offset: int, err: SortieFileError) -> None:
+        if strict:
+            raise err
+        report.damaged_chunks.append((number, offset, err.problem))
+
     raw_chunks: list[tuple[int, int, np.ndarray]] = []  # (chunk number, offset, bytes)
     for number, (offset, chunk) in enumerate(scan.chunks):
         try:
             raw = _decompress(chunk, path, offset)
         except SortieFileError as err:
-            if strict:
-                raise
-            report.damaged_chunks.append((number, offset, err.problem))
+            damaged(number, offset, err)
             continue
         raw_chunks.append((number, offset, np.frombuffer(raw, dtype=np.uint8)))
     index_by_chunk = scan.message_indexes
-    walked = {}
-    for number, _, raw in raw_chunks:
+    walked, unwalkable = {}, set()
+    for number, offset, raw in raw_chunks:
         if number not in index_by_chunk or not strict:
             # No index (another writer), or recovering: the index of a damaged file cannot be
             # trusted, the records themselves can.
-            offsets, schemas, channels = _walk_chunk(raw.tobytes())
+            try:
+                offsets, schemas, channels = _walk_chunk(raw.tobytes(), path, offset)
+            except SortieFileError as err:
+                damaged(number, offset, err)
+                unwalkable.add(number)
+                continue
             walked[number] = offsets
             for s in schemas:
                 scan.schemas.setdefault(s.id, s)
@@ -637,18 +734,23 @@ def _collect(scan: _Scan, path, strict: bool, report: "RecoveryReport | None" = 
     topics = _topics(scan, path)
     data = {cid: _TopicData() for cid in topics}
     for number, offset, raw in raw_chunks:
+        if number in unwalkable:
+            continue
         per_channel = walked.get(number) or index_by_chunk.get(number, {})
-        for channel_id, offsets in per_channel.items():
-            if channel_id not in topics:
-                continue
-            got = _gather(raw, np.sort(np.asarray(offsets)), topics[channel_id], path, offset)
-            if got is not None:
-                data[channel_id].sequence.append(got[0])
-                data[channel_id].log_time.append(got[1])
-                data[channel_id].values.append(got[2])
+        try:  # the whole chunk or none of it: a recovered file must not hold half a chunk's topics
+            got = [(channel_id, _gather(raw, np.sort(np.asarray(offsets)), channel_id, topics[channel_id], path, offset))
+                   for channel_id, offsets in per_channel.items() if channel_id in topics]
+        except SortieFileError as err:
+            damaged(number, offset, err)
+            continue
+        for channel_id, gathered in got:
+            if gathered is not None:
+                data[channel_id].sequence.append(gathered[0])
+                data[channel_id].log_time.append(gathered[1])
+                data[channel_id].values.append(gathered[2])
     for channel_id, seq, log_time, payload in scan.loose_messages:
         if channel_id in topics:
-            values = topics[channel_id].decode_slow([payload])
+            values = topics[channel_id].decode_slow([payload], path, "unchunked message")
             data[channel_id].sequence.append(np.array([seq]))
             data[channel_id].log_time.append(np.array([log_time]))
             data[channel_id].values.append(values)
@@ -659,7 +761,7 @@ def _decode_metadata(records: dict[str, dict[str, str]], path) -> dict:
     def value(text: str):
         try:
             return json.loads(text)
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, RecursionError):
             return text  # another writer's plain string
 
     if "sortie" not in records:
@@ -669,6 +771,22 @@ def _decode_metadata(records: dict[str, dict[str, str]], path) -> dict:
         if name != "sortie":
             metadata[name] = {k: value(v) for k, v in values.items()}
     return metadata
+
+
+def _check_metadata(metadata: dict, path) -> None:
+    """The two metadata values reading computes with: a positive sample rate and a whole
+    number of nanoseconds for the start time."""
+    if "fs_hz" not in metadata:
+        raise SortieFileError(path, "metadata does not declare the sample rate 'fs_hz'")
+    fs_hz = metadata["fs_hz"]
+    if isinstance(fs_hz, bool) or not isinstance(fs_hz, (int, float)) or not np.isfinite(fs_hz) or fs_hz <= 0:
+        raise SortieFileError(path, f"metadata fs_hz = {fs_hz!r}; expected a positive number of samples per second")
+    start = metadata.get("start_time_ns", 0)
+    if isinstance(start, float) and start.is_integer():  # another writer's 1.7e18
+        start = int(start)
+    if isinstance(start, bool) or not isinstance(start, int) or not 0 <= start < 2 ** 63:
+        raise SortieFileError(path, f"metadata start_time_ns = {start!r}; expected a whole number of nanoseconds "
+                                    f"from 0 to 2**63 - 1")
 
 
 def _assemble(path, topics: dict[int, _Topic], data: dict[int, _TopicData], metadata: dict,
@@ -753,12 +871,18 @@ def read_sortie(path, channel_set: ChannelSet | None = None) -> Sortie:
     if bytes(data[-len(MAGIC):]) != MAGIC or len(data) < 2 * len(MAGIC):
         raise SortieFileError(path, "truncated: the closing magic bytes are missing (was the logger stopped before finishing the file?)", RECOVER_HINT)
     scan = _scan(data, path, strict=True)
+    if scan.data_crc is not None and scan.data_crc[0] != scan.data_crc[1]:
+        for offset, chunk in scan.chunks:
+            _decompress(chunk, path, offset)  # a damaged chunk is named as such
+        raise SortieFileError(path, f"fails its data-section CRC check (stored 0x{scan.data_crc[0]:08x}, computed "
+                                    f"0x{scan.data_crc[1]:08x}) while every chunk passes its own: a record outside "
+                                    f"the chunks' data (schema, channel, metadata, attachment, message index or a "
+                                    f"chunk's header) is damaged", RECOVER_HINT)
     indexed_channels = {c for per_chunk in scan.message_indexes.values() for c in per_chunk}
     if not indexed_channels <= set(scan.channels):
-        _summary_channels(data, scan)
+        _summary_channels(data, scan, path)
     metadata = _decode_metadata(scan.metadata, path)
-    if "fs_hz" not in metadata:
-        raise SortieFileError(path, "metadata does not declare the sample rate 'fs_hz'")
+    _check_metadata(metadata, path)
     topics, topic_data = _collect(scan, path, strict=True)
     frame, sequence = _assemble(path, topics, topic_data, metadata, channel_set)
     if channel_set is not None:
@@ -827,8 +951,7 @@ def recover_sortie(source, destination) -> RecoveryReport:
     scan = _scan(data, source, strict=False)
     report = RecoveryReport(source=str(source), chunks_total=len(scan.chunks), stop_reason=scan.stop_reason)
     metadata = _decode_metadata(scan.metadata, source)
-    if "fs_hz" not in metadata:
-        raise SortieFileError(source, "metadata does not declare the sample rate 'fs_hz'; cannot rebuild the sortie")
+    _check_metadata(metadata, source)
     fs_hz = float(metadata["fs_hz"])
     topics, topic_data = _collect(scan, source, strict=False, report=report)
     if not any(d.log_time for d in topic_data.values()):

@@ -27,7 +27,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from flexid.data.channels import ChannelSet, load_channel_set
-from flexid.data.datamodule import read_manifest, sortie_path
+from flexid.data.datamodule import SortieDataModule, read_manifest, sortie_path
 from flexid.data.prefilter import moving_average
 from flexid.data.sortie import SortieWarning
 from flexid.data.sortie_file import read_sortie
@@ -181,11 +181,9 @@ def _load_sortie(sortie_id: str, data_dir: Path, manifest: dict, channels: Chann
                          noise_sigma(sortie.metadata, channels.outputs), seen_in)
 
 
-def fit_linear_arx(run_data: dict, data_dir: Path, module: IdentificationModule, max_windows: int,
-                   ridge: float, batch_size: int) -> tuple[LinearARX, int]:
-    """Least squares on (an even subsample of at most ``max_windows`` of) the run's training
-    windows, with the run's window, horizon, target mode and normalizer; returns it and the
-    number of windows it was fitted on."""
+def training_data(run_data: dict, data_dir: Path, module: IdentificationModule) -> SortieDataModule:
+    """The run's training sorties as its data module reads them, with its window, horizon,
+    target mode and normalizer: what the baselines are fitted on."""
     data = dict(run_data, data_dir=str(data_dir), memory_map=False, shuffle=False)
     try:
         datamodule = instantiate(OmegaConf.create(data))
@@ -196,10 +194,41 @@ def fit_linear_arx(run_data: dict, data_dir: Path, module: IdentificationModule,
     except ConfigError as error:
         raise ConfigError(f"the linear ARX baseline is fitted on the run's training sorties, which could not be "
                           f"read: {error}") from error
+    return datamodule
+
+
+def fit_linear_arx(datamodule: SortieDataModule, max_windows: int, ridge: float,
+                   batch_size: int) -> tuple[LinearARX, int]:
+    """Least squares on (an even subsample of at most ``max_windows`` of) the run's training
+    windows; returns it and the number of windows it was fitted on."""
     n = datamodule.num_windows("train")
     ids = np.unique(np.linspace(0, n - 1, min(n, max_windows)).round().astype(np.int64))
     batches = (datamodule.gather("train", chunk) for chunk in np.array_split(ids, -(-len(ids) // batch_size)))
     return LinearARX.fit(batches, ridge=ridge), len(ids)
+
+
+NEAR_COPY_CORRELATION = 0.99
+
+
+def near_copies(rows: np.ndarray, segments: np.ndarray, feature_names, fed_back: list[int],
+                threshold: float = NEAR_COPY_CORRELATION) -> list[str]:
+    """Fed-back columns (the outputs free-run predicts) whose near-copy, |corr| > ``threshold``
+    at lag 0 over the training ``rows``, is a column free-run keeps measured: a centre-wing
+    accelerometer beside the IMU, say. Free-run of such an output is close to reading its copy,
+    not a simulation. The correlation is within segments (each one's mean removed): two signals
+    that merely sit at different levels in different sorties are no copies of each other. One
+    line per pair: ``"az_mps2 ~ a10z_mps2 (corr 0.9995)"``."""
+    rows = np.asarray(rows, dtype=np.float64)
+    centred = np.concatenate([rows[a:b] - rows[a:b].mean(axis=0) for a, b in segments])
+    measured = [j for j in range(rows.shape[1]) if j not in set(fed_back)]
+    centred = centred[:, fed_back + measured]
+    scale = np.sqrt((centred ** 2).sum(axis=0))
+    with np.errstate(divide="ignore", invalid="ignore"):  # a constant column has no correlation
+        corr = ((centred.T @ centred) / np.outer(scale, scale))[:len(fed_back), len(fed_back):]
+    found = []
+    for k, j in zip(*np.nonzero(np.abs(np.nan_to_num(corr)) > threshold)):
+        found.append(f"{feature_names[fed_back[k]]} ~ {feature_names[measured[j]]} (corr {corr[k, j]:.4f})")
+    return found
 
 
 # ---- prediction plans ---------------------------------------------------------------------------------
@@ -283,6 +312,16 @@ def score_predictions(measured: np.ndarray, predicted: dict[str, np.ndarray], ou
     return rows
 
 
+def one_step_noise_floor(metrics: pd.DataFrame) -> float:
+    """The pooled mean NRMSE of a one-step prediction whose RMSE is its output's noise σ on every
+    output (NaN where the sorties give no σ): the mark beside which one-step scores are read."""
+    rows = metrics[(metrics["mode"] == "one_step") & (metrics.sortie == "all") & (metrics.channel != "mean")
+                   & (metrics.predictor == metrics.predictor.iloc[0])]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        floor = (rows.noise_sigma * rows.nrmse / rows.rmse).to_numpy()  # σ / std of the measured signal
+    return float(floor.mean()) if len(floor) and np.isfinite(floor).all() else np.nan
+
+
 def _mean_finite_or_nan(values: np.ndarray) -> float:
     """The mean over channels; infinite if any channel diverged, NaN if none is defined."""
     values = values[~np.isnan(values)]
@@ -358,11 +397,18 @@ def evaluate(cfg: DictConfig) -> Evaluation:
         notes.append("persistence is left out: some outputs are not among the inputs, so they have no current value")
     else:
         predictors["persistence"] = Persistence(module.normalizer, target_index)
-    arx, fitted_on = fit_linear_arx(run_data, data_dir, module, int(cfg.baselines.arx_max_windows),
-                                    float(cfg.baselines.arx_ridge), int(cfg.batch_size))
+    training = training_data(run_data, data_dir, module)
+    arx, fitted_on = fit_linear_arx(training, int(cfg.baselines.arx_max_windows), float(cfg.baselines.arx_ridge),
+                                    int(cfg.batch_size))
+    copies = near_copies(*training.split_rows("train"), channels.feature_names,
+                         sorted({j for j in target_index if j >= 0}))
     predictors["linear_arx"] = arx.eval()
     notes.append(f"linear ARX: {window * len(channels.feature_names) + 1} coefficients per target, least squares on "
                  f"{fitted_on:,} training windows (evenly spaced; baselines.arx_max_windows)")
+    if copies and horizon == 1:
+        notes.append(f"NEAR-COPIES: free-run feeds measured inputs that copy predicted outputs (|corr| > "
+                     f"{NEAR_COPY_CORRELATION} over the training rows, within segments): {'; '.join(copies)}. "
+                     f"Their free-run scores are close to reading the copy, not a simulation")
 
     # All held-out sorties predicted together: one concatenated table of rows, trajectories of
     # every sortie in one batch (a loop over time steps, not over sorties or segments).
@@ -430,6 +476,11 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     metrics.insert(2, "window", window)
     metrics.insert(3, "channel_set", channels.name)
     metrics = metrics[METRIC_COLUMNS]
+    floor = one_step_noise_floor(metrics)
+    if np.isfinite(floor):
+        notes.append(f"one-step noise floor: mean NRMSE {floor:.4g} for a predictor within its sensor noise σ on "
+                     f"every output (RMSE/σ = 1), σ the sorties' white-noise σ: no predictor of the measured "
+                     f"next row does better on average")
     horizon_frame = pd.DataFrame(horizon_rows)
     return Evaluation(run_dir, checkpoint, run_name, model_name, window, outputs, wrapping, fs_hz,
                       info["config"]["channels"], sorties, metrics, horizon_frame, traces, notes)

@@ -56,16 +56,18 @@ class LinearSkip(nn.Module):
     """A network trained over a least-squares ARX: ``y = ARX(window) + network(window)``, the
     structure of the RBF study's hybrid HMLP (a linear model and a neural one in parallel).
 
-    The ARX is fitted first (:meth:`LinearARX.fit`, by training) and then kept fixed; the
-    network's output layer starts at zero, so training by simulation error starts from the
-    linear model's accuracy and only has to learn what it misses. Same contract as the network:
+    The ARX is fitted first (:meth:`LinearARX.fit`, by training); the network's output layer
+    starts at zero, so training by simulation error starts from the linear model's accuracy and
+    only has to learn what it misses. ``trainable``: the ARX is trained with the network from its
+    least-squares fit, so the rollout loss can also move the linear dynamics (a one-step fit
+    need not be stable in free-run); otherwise it is kept fixed. Same contract as the network:
     ``(batch, window, input_size) -> (batch, output_size)``.
     """
 
-    def __init__(self, linear: LinearARX, network: nn.Module):
+    def __init__(self, linear: LinearARX, network: nn.Module, trainable: bool = False):
         super().__init__()
         self.linear, self.network = linear, network
-        self.linear.requires_grad_(False)
+        self.linear.requires_grad_(trainable)
         output_layer = [m for m in network.modules() if isinstance(m, nn.Linear)][-1]
         with torch.no_grad():
             output_layer.weight.zero_()

@@ -4,6 +4,7 @@ from __future__ import annotations
 import inspect
 import logging
 import re
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +19,7 @@ from flexid.config import upgrade_run_config
 from flexid.data.channels import ChannelSet
 from flexid.data.datamodule import SortieDataModule
 from flexid.data.normalization import Normalizer
-from flexid.errors import ConfigError
+from flexid.errors import CheckpointError, ConfigError
 from flexid.models.ffnn import FFNN
 from flexid.models.linear import LinearARX, LinearSkip
 from flexid.models.lstm import LSTMNet
@@ -28,6 +29,7 @@ from flexid.training.figures import PredictionFigureCallback
 from flexid.training.levenberg_marquardt import too_large
 from flexid.training.module import IdentificationModule
 from flexid.training.rollout import SequenceLoss, SimulationLoss
+from flexid.training.run_lock import RunFolderLock
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +45,10 @@ def build_module(cfg: DictConfig | dict, sizes: dict[str, int], normalizer: Norm
         if not isinstance(model, (FFNN, NARX)):
             raise ConfigError(f"linear_skip=true trains a fixed-window network over a least-squares ARX of its "
                               f"window: model=ffnn or model=narx, not {type(model).__name__}")
-        model = LinearSkip(LinearARX(sizes["input_size"], sizes["window"], sizes["output_size"]), model)
+        model = LinearSkip(LinearARX(sizes["input_size"], sizes["window"], sizes["output_size"]), model,
+                           trainable=bool(cfg.get("train_linear_skip")))
+    elif cfg.get("train_linear_skip"):
+        raise ConfigError("train_linear_skip=true trains the ARX of linear_skip=true: set linear_skip=true as well")
     optim = cfg.get("optim") or {}
     validation = cfg.get("validation")
     return IdentificationModule(
@@ -175,6 +180,11 @@ def train(cfg: DictConfig) -> dict[str, float]:
     """Train one run; returns the validation metrics of its best epoch (by ``optimized_metric``,
     which a sweep minimises)."""
     run_dir = Path(HydraConfig.get().runtime.output_dir)
+    with RunFolderLock(run_dir):  # one writer per run folder; released when training ends or fails
+        return _train(cfg, run_dir)
+
+
+def _train(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     L.seed_everything(cfg.seed, workers=True)
@@ -295,20 +305,83 @@ def _flat_hparams(cfg: DictConfig) -> dict[str, Any]:
     return flat
 
 
+# What a checkpoint's run_info must hold for load_checkpoint to rebuild its network.
+RUN_INFO_KEYS = ("config", "feature_names", "target_names", "target_mode", "outputs", "sizes")
+_EXPECTED_CHECKPOINT = "expected a checkpoint written by flexid-train (its checkpoints/best-*.ckpt or last.ckpt)"
+
+
+def _torch_load_problem(err: Exception) -> str:
+    """What torch.load's error says about the file, in one line: its messages run to paragraphs
+    of advice (including to load with weights_only=False, which flexid never does)."""
+    text = str(err)
+    refused = re.search(r"Unsupported global: GLOBAL (\S+)", text)
+    if refused:
+        return (f"holds a pickled {refused[1].rstrip('.')} object, which the safe loader (torch.load with "
+                f"weights_only=True: tensors and plain containers only) refuses; flexid loads checkpoints no other way")
+    detail = re.search(r"WeightsUnpickler error:\s*(.+)", text)
+    detail = detail[1] if detail else text.strip().split("\n")[0].split(". ")[0]
+    return f"not a PyTorch checkpoint, or truncated ({type(err).__name__}{': ' + detail[:160] if detail else ''})"
+
+
+def _read_checkpoint(path: Path) -> dict:
+    """A checkpoint's contents through the safe loader, checked for what load_checkpoint needs;
+    every way a file can fail that is one CheckpointError naming it."""
+    if path.stat().st_size == 0:
+        raise CheckpointError(path, f"empty file; {_EXPECTED_CHECKPOINT}")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch warns about a file's pickle protocol before it fails on it
+            checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # its zip reader and unpickler raise many types on bad bytes: each means "not one"
+        raise CheckpointError(path, f"{_torch_load_problem(err)}; {_EXPECTED_CHECKPOINT}") from None
+    if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("state_dict"), dict):
+        raise CheckpointError(path, f"holds no state_dict (the network's weights); {_EXPECTED_CHECKPOINT}")
+    hyper_parameters = checkpoint.get("hyper_parameters")
+    info = hyper_parameters.get("run_info") if isinstance(hyper_parameters, dict) else None
+    if not isinstance(info, dict):
+        raise CheckpointError(path, f"holds no hyper_parameters.run_info (the run's config, channels and sizes); "
+                                    f"{_EXPECTED_CHECKPOINT}")
+    missing = [key for key in RUN_INFO_KEYS if key not in info]
+    if missing:
+        raise CheckpointError(path, f"its run_info lacks {missing}; expected {list(RUN_INFO_KEYS)} "
+                                    f"(a checkpoint written by flexid-train holds them all)")
+    return checkpoint
+
+
 def load_checkpoint(path) -> IdentificationModule:
     """Rebuild a trained module from its checkpoint alone, through the safe loader
     (``weights_only=True``: tensors and plain containers only, nothing is unpickled)."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"no checkpoint at {path}")
-    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    checkpoint = _read_checkpoint(path)
     info = checkpoint["hyper_parameters"]["run_info"]
-    info["config"] = upgrade_run_config(info["config"])  # a run from before the layout by stage
-    channels = ChannelSet.from_config(info["config"]["channels"])
-    normalizer = Normalizer(len(info["feature_names"]), len(info["target_names"]), info["feature_names"],
-                            info["target_names"], info["target_mode"])
-    wrapping = [channels.spec(n).wraps for n in info["outputs"]]
-    module = build_module(info["config"], info["sizes"], normalizer, info["outputs"], wrapping, info)
-    module.load_state_dict(checkpoint["state_dict"])
+    try:
+        info["config"] = upgrade_run_config(info["config"])  # a run from before the layout by stage
+        channels = ChannelSet.from_config(info["config"]["channels"])
+        normalizer = Normalizer(len(info["feature_names"]), len(info["target_names"]), info["feature_names"],
+                                info["target_names"], info["target_mode"])
+        wrapping = [channels.spec(n).wraps for n in info["outputs"]]
+        module = build_module(info["config"], info["sizes"], normalizer, info["outputs"], wrapping, info)
+    except Exception as err:  # a config edited or damaged by hand: whatever building it raises, name the file
+        detail = (str(err).strip().splitlines() or ["no detail"])[0]
+        raise CheckpointError(path, f"its run config does not rebuild a network ({type(err).__name__}: "
+                                    f"{detail})") from err
+    state = checkpoint["state_dict"]
+    wanted = module.state_dict().keys()
+    missing, unexpected = [k for k in wanted if k not in state], [k for k in state if k not in wanted]
+    if statistics := [k for k in missing if k.startswith("normalizer.")]:
+        raise CheckpointError(path, f"holds no normalization statistics ({', '.join(statistics)}); a checkpoint "
+                                    f"must carry them to predict in physical units")
+    if missing or unexpected:
+        raise CheckpointError(path, f"its weights do not fit the network its config builds: missing {missing[:4]}"
+                                    f"{' ...' if len(missing) > 4 else ''}, unexpected {unexpected[:4]}"
+                                    f"{' ...' if len(unexpected) > 4 else ''}")
+    try:
+        module.load_state_dict(state)
+    except (RuntimeError, TypeError) as err:  # a tensor of the wrong shape, or not a tensor
+        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+        raise CheckpointError(path, f"its weights do not fit the network its config builds "
+                                    f"({lines[-1] if lines else type(err).__name__})") from None
     module.eval()
     return module
