@@ -30,7 +30,9 @@ DEMO := outputs/demo
 # least-squares ARX trained with it, increment targets. The LSTM is a small one (1 x 64, 0.2-s
 # window, 1-s rollouts, about two minutes on two cores) and predicts the absolute states: with increments
 # it is better over seconds but its fed-back state runs away over minutes on the held-out
-# sortie flown slower than any training one.
+# sortie flown slower than any training one. The third run is the linear baseline trained as the
+# FFNN is (experiment=linear_output_error, cut to 4 epochs too): the best linear model in free-run,
+# which the networks have to beat beside persistence and the least-squares ARX.
 demo: $(STAMP)
 	@test -f $(CAMPAIGN)/manifest.yaml || $(BIN)/flexid-simulate out_dir=$(CAMPAIGN)
 	$(BIN)/flexid-data inspect --brief $(CAMPAIGN)
@@ -39,9 +41,11 @@ demo: $(STAMP)
 	$(BIN)/flexid-train model=lstm model.hidden_size=64 model.num_layers=1 data.window=20 loss=simulation \
 		loss.horizon_s=1.0 loss.curriculum_epochs=3 data.stride=20 data.batch_size=128 trainer.max_epochs=4 \
 		data.target_mode=absolute trainer.gradient_clip_val=1.0 hydra.run.dir=$(DEMO)/lstm
+	$(BIN)/flexid-train experiment=linear_output_error trainer.max_epochs=4 hydra.run.dir=$(DEMO)/linear_output_error
 	$(BIN)/flexid-evaluate run=$(DEMO)/ffnn
 	$(BIN)/flexid-evaluate run=$(DEMO)/lstm
-	$(BIN)/flexid-compare $(DEMO)/ffnn $(DEMO)/lstm --out $(DEMO)/comparison
+	$(BIN)/flexid-evaluate run=$(DEMO)/linear_output_error
+	$(BIN)/flexid-compare $(DEMO)/ffnn $(DEMO)/lstm $(DEMO)/linear_output_error --out $(DEMO)/comparison
 	@echo "Held-out reports: $(DEMO)/ffnn/evaluation/report.md, $(DEMO)/lstm/evaluation/report.md;" \
 		"side by side: $(DEMO)/comparison.md"
 	@echo "TensorBoard: $(BIN)/tensorboard --logdir $(DEMO)   (then open http://localhost:6006)"

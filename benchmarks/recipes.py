@@ -4,7 +4,7 @@ mean NRMSE over the outputs, pooled over the held-out sorties, one-step, free-ru
 over whole segments, beside persistence and the least-squares ARX on the same samples, with the
 training wall time and each target of issue 12 checked.
 
-    python benchmarks/recipes.py                                   # best_ffnn, best_lstm, best_subnet
+    python benchmarks/recipes.py                     # best_ffnn, best_lstm, best_subnet, linear_output_error
     python benchmarks/recipes.py --recipes best_subnet --channels rigid
     python benchmarks/recipes.py --recipes best_ffnn -- linear_skip=true   # extra overrides
 
@@ -49,7 +49,7 @@ def summary(run_dir: Path) -> pd.DataFrame:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--recipes", default="best_ffnn,best_lstm,best_subnet")
+    parser.add_argument("--recipes", default="best_ffnn,best_lstm,best_subnet,linear_output_error")
     parser.add_argument("--channels", default="eolo")
     parser.add_argument("--out", type=Path, default=Path("outputs/recipes"))
     parser.add_argument("--retrain", action="store_true")

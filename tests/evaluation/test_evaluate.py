@@ -16,7 +16,8 @@ from omegaconf import OmegaConf
 from flexid.config import compose
 from flexid.data.channels import load_channel_set
 from flexid.errors import ConfigError
-from flexid.evaluation.evaluate import METRIC_COLUMNS, LeakWarning, evaluate, near_copies, one_step_noise_floor
+from flexid.evaluation.evaluate import (METRIC_COLUMNS, LeakWarning, evaluate, extrapolated_inputs, near_copies,
+                                       one_step_noise_floor)
 from tests.helpers.campaign import (TINY_LAYOUT, TINY_SPLIT, random_walk_frame, train_tiny_run, write_campaign,
                                     write_tiny_campaign)
 
@@ -135,6 +136,21 @@ def test_near_copies_pair_a_fed_back_column_with_a_measured_one_that_copies_it()
     levels[1000:] += 1e4
     assert abs(np.corrcoef(levels.T)[0, 1]) > 0.99
     assert near_copies(levels, np.array([[0, 1000], [1000, 2000]]), ["q", "elevator"], fed_back=[0]) == []
+
+
+def test_inputs_nearly_still_in_training_that_move_in_a_held_out_sortie_are_named():
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(1)
+    training = torch.from_numpy(rng.normal(size=(10_000, 3)))
+    training[:, 1] *= 0.01  # throttle held nearly still in every training sortie
+    training[:, 2] = 0.0  # and a channel constant in training
+    held_out = torch.from_numpy(rng.normal(size=(5_000, 3)))  # moves as much as the others there
+    held_out[:, 0] *= 4.0  # q in rougher air: more than in training, not beyond the threshold
+    lines = extrapolated_inputs(training, [SimpleNamespace(id="te1", rows=held_out)], ["q", "throttle", "flap"])
+    assert len(lines) == 2 and lines[0].startswith("throttle moves 1") and "x as much as in training in te1" in lines[0]
+    assert lines[1].startswith("flap is constant in training in te1")
+    assert extrapolated_inputs(training[:, :1], [SimpleNamespace(id="te1", rows=held_out[:, :1])], ["q"]) == []
 
 
 def test_the_report_flags_an_output_whose_copy_free_run_feeds_measured(trained_runs, tmp_path):

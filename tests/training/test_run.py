@@ -151,7 +151,7 @@ def test_every_config_composes(choice):
         if key != "hydra":
             OmegaConf.to_container(OmegaConf.create({key: cfg[key]}), resolve=False, throw_on_missing=True)
     assert cfg.model._target_ in ("flexid.models.ffnn.FFNN", "flexid.models.lstm.LSTMNet", "flexid.models.narx.NARX",
-                                  "flexid.models.subnet.SUBNET")
+                                  "flexid.models.subnet.SUBNET", "flexid.models.linear.LinearARX")
     assert cfg.data.window >= 1 and cfg.optimized_metric.startswith("val/")
     if choice.startswith("hparams_search="):
         sweeper = cfg.hydra.sweeper
@@ -258,6 +258,20 @@ def test_a_linear_skip_is_the_training_windows_least_squares_arx_kept_fixed(camp
     x, _ = datamodule.gather("validation", np.arange(64))
     with torch.no_grad():
         assert torch.equal(reloaded(x), module.eval()(x))
+
+
+def test_a_linear_model_starts_from_the_least_squares_fit_and_trains_by_simulation_error(campaign, tmp_path):
+    from flexid.models.linear import LinearARX
+
+    metrics, module = train_in_process(tmp_path / "run", campaign, "debug=fast", "model=linear", "data.window=2",
+                                       "loss=simulation", "loss.horizon_s=0.1", "validation.horizons_s=[0.1,0.5]",
+                                       "optimized_metric=val/rmse_norm_free_run_0.5s/mean", "optim.optimizer.lr=1e-2")
+    assert isinstance(module.model, LinearARX) and np.isfinite(metrics["val/rmse_norm_free_run_0.5s/mean"])
+    datamodule = module.trainer.datamodule
+    fitted = LinearARX.fit([(x[:, :2], y) for x, y in [datamodule.gather("train",
+                                                                         np.arange(datamodule.num_windows("train")))]])
+    moved = (module.model.linear.weight - fitted.linear.weight).abs().max()
+    assert 0 < moved <= 1.1 * 5 * 1e-2  # from the fit, by Adam's steps (about lr each, 5 of them)
 
 
 def test_a_trained_linear_skip_starts_from_the_least_squares_arx_and_moves_with_the_network(campaign, tmp_path):

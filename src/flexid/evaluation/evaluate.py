@@ -208,6 +208,29 @@ def fit_linear_arx(datamodule: SortieDataModule, max_windows: int, ridge: float,
 
 
 NEAR_COPY_CORRELATION = 0.99
+# A held-out input moving more than this many times as much as in training (std against std):
+# turbulence and maneuvers of a different intensity change a spread by a factor of two or so;
+# a channel held nearly still in every training sortie (a fixed throttle) by far more.
+EXTRAPOLATION_STD_RATIO = 5.0
+
+
+def extrapolated_inputs(training_rows: torch.Tensor, sorties: list[HeldOutSortie], feature_names,
+                        ratio: float = EXTRAPOLATION_STD_RATIO) -> list[str]:
+    """Inputs nearly still in training that move in a held-out sortie: a held-out std over
+    ``ratio`` times the training one. The rows are normalised by the training statistics, so the
+    training std is 1 (0 for a column constant in training, whose normaliser keeps a floor); a
+    model, linear or not, extrapolates in such a channel. One line per input and sortie."""
+    training_std = training_rows.double().std(dim=0).numpy()
+    found = []
+    for sortie in sorties:
+        held_out_std = sortie.rows.double().std(dim=0).numpy()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratios = held_out_std / training_std
+        for j in np.nonzero(ratios > ratio)[0]:
+            how = ("is constant in training" if training_std[j] == 0 else
+                   f"moves {ratios[j]:.3g}x as much as in training")
+            found.append(f"{feature_names[j]} {how} in {sortie.id} (std against std; models extrapolate there)")
+    return found
 
 
 def near_copies(rows: np.ndarray, segments: np.ndarray, feature_names, fed_back: list[int],
@@ -400,8 +423,11 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     training = training_data(run_data, data_dir, module)
     arx, fitted_on = fit_linear_arx(training, int(cfg.baselines.arx_max_windows), float(cfg.baselines.arx_ridge),
                                     int(cfg.batch_size))
-    copies = near_copies(*training.split_rows("train"), channels.feature_names,
+    training_rows, training_segments = training.split_rows("train")
+    copies = near_copies(training_rows, training_segments, channels.feature_names,
                          sorted({j for j in target_index if j >= 0}))
+    for line in extrapolated_inputs(training_rows, sorties, channels.feature_names):
+        notes.append(f"EXTRAPOLATION: {line}")
     predictors["linear_arx"] = arx.eval()
     notes.append(f"linear ARX: {window * len(channels.feature_names) + 1} coefficients per target, least squares on "
                  f"{fitted_on:,} training windows (evenly spaced; baselines.arx_max_windows)")

@@ -100,18 +100,19 @@ def _check_loss_for_model(module: IdentificationModule, datamodule: SortieDataMo
                           "smooths: set data.prefilter=null")
 
 
-def _fit_linear_skip(model: LinearSkip, datamodule: SortieDataModule, chunk: int = 4096) -> None:
-    """linear_skip=true: the ARX under the network, least squares of the one-step targets on
-    every training window (a rollout's sample also carries its measured rows after the window)."""
+def _fit_least_squares(model: LinearARX, datamodule: SortieDataModule, setting: str, chunk: int = 4096) -> None:
+    """The ARX of ``model=linear`` or under ``linear_skip=true``'s network: least squares of the
+    one-step targets on every training window (a rollout's sample also carries its measured rows
+    after the window), the start training goes on from."""
     n = datamodule.num_windows("train")
     batches = ((x[:, :datamodule.window], y) for x, y in
                (datamodule.gather("train", ids) for ids in np.array_split(np.arange(n), -(-n // chunk))))
     try:
         fitted = LinearARX.fit(batches)  # its default ridge, the evaluation baseline's (baselines.arx_ridge)
     except ValueError as error:
-        raise ConfigError(f"linear_skip=true: {error}; use a lower data.stride or a shorter data.window") from error
-    model.linear.load_state_dict(fitted.state_dict())
-    log.info("linear_skip: least-squares ARX fitted on %d training windows, %d coefficients per target", n,
+        raise ConfigError(f"{setting}: {error}; use a lower data.stride or a shorter data.window") from error
+    model.load_state_dict(fitted.state_dict())
+    log.info("%s: least-squares ARX fitted on %d training windows, %d coefficients per target", setting, n,
              fitted.linear.in_features + 1)
 
 
@@ -214,7 +215,9 @@ def _train(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
     _check_levenberg_marquardt(module, cfg, datamodule.output_size)
     _check_loss_for_model(module, datamodule)
     if isinstance(module.model, LinearSkip):
-        _fit_linear_skip(module.model, datamodule)
+        _fit_least_squares(module.model.linear, datamodule, "linear_skip=true")
+    elif isinstance(module.model, LinearARX):
+        _fit_least_squares(module.model, datamodule, "model=linear")
 
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
     callbacks.append(PredictionFigureCallback(datamodule, seconds=cfg.plot_seconds))
