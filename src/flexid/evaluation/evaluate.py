@@ -220,10 +220,10 @@ def extrapolated_inputs(training_rows: torch.Tensor, sorties: list[HeldOutSortie
     ``ratio`` times the training one. The rows are normalised by the training statistics, so the
     training std is 1 (0 for a column constant in training, whose normaliser keeps a floor); a
     model, linear or not, extrapolates in such a channel. One line per input and sortie."""
-    training_std = training_rows.double().std(dim=0).numpy()
+    training_std = training_rows.std(dim=0).double().numpy()
     found = []
     for sortie in sorties:
-        held_out_std = sortie.rows.double().std(dim=0).numpy()
+        held_out_std = sortie.rows.std(dim=0).double().numpy()
         with np.errstate(divide="ignore", invalid="ignore"):
             ratios = held_out_std / training_std
         for j in np.nonzero(ratios > ratio)[0]:
@@ -241,13 +241,16 @@ def near_copies(rows: np.ndarray, segments: np.ndarray, feature_names, fed_back:
     not a simulation. The correlation is within segments (each one's mean removed): two signals
     that merely sit at different levels in different sorties are no copies of each other. One
     line per pair: ``"az_mps2 ~ a10z_mps2 (corr 0.9995)"``."""
-    rows = np.asarray(rows, dtype=np.float64)
-    centred = np.concatenate([rows[a:b] - rows[a:b].mean(axis=0) for a, b in segments])
     measured = [j for j in range(rows.shape[1]) if j not in set(fed_back)]
-    centred = centred[:, fed_back + measured]
-    scale = np.sqrt((centred ** 2).sum(axis=0))
+    order = fed_back + measured
+    scatter = np.zeros((len(order), len(order)))
+    for a, b in segments:  # one segment in float64 at a time: a campaign's rows need not fit twice
+        centred = np.asarray(rows[a:b], dtype=np.float64)[:, order]
+        centred -= centred.mean(axis=0)
+        scatter += centred.T @ centred
+    scale = np.sqrt(np.diag(scatter))
     with np.errstate(divide="ignore", invalid="ignore"):  # a constant column has no correlation
-        corr = ((centred.T @ centred) / np.outer(scale, scale))[:len(fed_back), len(fed_back):]
+        corr = (scatter / np.outer(scale, scale))[:len(fed_back), len(fed_back):]
     found = []
     for k, j in zip(*np.nonzero(np.abs(np.nan_to_num(corr)) > threshold)):
         found.append(f"{feature_names[fed_back[k]]} ~ {feature_names[measured[j]]} (corr {corr[k, j]:.4f})")
