@@ -15,6 +15,7 @@ import torch
 
 from flexid.cli.evaluate import main
 from tests.helpers.campaign import train_tiny_run, write_tiny_campaign
+from tests.helpers.cli import one_line_error
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning", "ignore::UserWarning:lightning.*")
 
@@ -102,21 +103,17 @@ def write_tensor(path: Path) -> Path:
 
 CASES = ["random bytes", "a text file", "an empty file", "a truncated checkpoint",
          "a pickled object weights_only refuses", "a plain tensor", "no run_info", "a run_info key missing",
-         "no normalization", "a weight of another shape", "a config without its model", "a run folder without checkpoints", "an empty folder"]
+         "no normalization", "a weight of another shape", "a config without its model", "a run folder without checkpoints",
+         "an empty folder"]
 
 
 @pytest.mark.parametrize("case", CASES)
 def test_a_bad_checkpoint_or_run_folder_is_one_line_and_exit_2(checkpoint, tmp_path, monkeypatch, capsys, case):
     run, expected = bad_files(checkpoint, tmp_path)[case]
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(sys, "argv", ["flexid-evaluate", f"run={run}", "figures=false", "tensorboard=false"])
-    with pytest.raises(SystemExit) as exit_info:
-        main()
-    stderr = capsys.readouterr().err
-    assert exit_info.value.code == 2, stderr
-    errors = [line for line in stderr.splitlines() if line.startswith("flexid-evaluate: error: ")]
-    assert len(errors) == 1 and expected in errors[0], stderr
-    assert str(run) in errors[0]  # names the file or folder
+    error = one_line_error(main, ["flexid-evaluate", f"run={run}", "figures=false", "tensorboard=false"],
+                           monkeypatch, capsys)
+    assert expected in error and str(run) in error  # names the file or folder
 
 
 def test_the_command_line_reports_a_truncated_checkpoint_without_a_traceback(checkpoint, tmp_path):

@@ -32,6 +32,7 @@ from flexid.config import CONFIG_MODULE
 from flexid.data.channels import load_channel_set
 from flexid.training.run import load_checkpoint, train
 from tests.helpers.campaign import random_walk_frame, write_campaign
+from tests.helpers.cli import one_line_error
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning", "ignore::UserWarning:lightning.*")
 
@@ -441,13 +442,9 @@ def test_invalid_settings_fail_at_start_up_with_a_clear_message(campaign, tmp_pa
 
     overrides, expected = BAD_SETTINGS[case]
     args = [a.format(missing=tmp_path / "no-such-campaign") for a in overrides]
-    monkeypatch.setattr(sys, "argv", ["flexid-train", *data_args(campaign), f"hydra.run.dir={tmp_path / 'run'}", *args])
-    with pytest.raises(SystemExit) as exit_info:
-        main()
-    stderr = capsys.readouterr().err
-    assert exit_info.value.code == 2, stderr
-    errors = [line for line in stderr.splitlines() if line.startswith("flexid-train: error: ")]
-    assert len(errors) == 1 and expected in errors[0], stderr
+    error = one_line_error(main, ["flexid-train", *data_args(campaign), f"hydra.run.dir={tmp_path / 'run'}", *args],
+                           monkeypatch, capsys)
+    assert expected in error
     assert not (tmp_path / "run" / "checkpoints").exists()  # failed before training began
     assert not (tmp_path / "run" / "flexid-train.lock").exists()  # and let go of its run folder
 
@@ -531,14 +528,9 @@ def test_a_second_run_into_a_running_runs_folder_is_refused_naming_its_pid(campa
                 and time.monotonic() < deadline:
             time.sleep(0.01)
         assert first.poll() is None and lock.exists(), (tmp_path / "stderr.log").read_text()[-3000:]
-        monkeypatch.setattr(sys, "argv", ["flexid-train", *data_args(campaign), f"hydra.run.dir={run_dir}",
-                                          "debug=fast"])
-        with pytest.raises(SystemExit) as exit_info:
-            main()
-        stderr = capsys.readouterr().err
-        assert exit_info.value.code == 2, stderr
-        errors = [line for line in stderr.splitlines() if line.startswith("flexid-train: error: ")]
-        assert len(errors) == 1 and f"is in use: flexid-train PID {first.pid} on " in errors[0], stderr
+        error = one_line_error(main, ["flexid-train", *data_args(campaign), f"hydra.run.dir={run_dir}", "debug=fast"],
+                               monkeypatch, capsys)
+        assert f"is in use: flexid-train PID {first.pid} on " in error
         assert first.poll() is None and json.loads(lock.read_text())["pid"] == first.pid  # the first goes on
     finally:
         os.killpg(first.pid, signal.SIGKILL)
