@@ -509,6 +509,50 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(campaign, tmp_path):
     assert seen_by_resumed["batches"] == 3 * steps_per_epoch - saved["global_step"]
 
 
+def in_epoch(checkpoint) -> int:
+    """Training batches of its epoch a checkpoint had run (optimizer steps taken) when saved mid-epoch.
+    ("ready", not "completed": a step checkpoint is written before its batch counts as completed.)"""
+    return checkpoint["loops"]["fit_loop"]["epoch_loop.batch_progress"]["current"]["ready"]
+
+
+def test_a_run_killed_mid_epoch_resumes_from_its_step_checkpoint(campaign, tmp_path):
+    """callbacks.model_checkpoint.every_n_train_steps (long epochs, pre-emptible machines): last.ckpt
+    every N steps, so a run killed mid-epoch loses at most N steps."""
+    run_dir, record = tmp_path / "run", tmp_path / "record"
+    args = [*data_args(campaign), f"hydra.run.dir={run_dir}", "data.batch_size=16", "trainer.max_epochs=2",
+            "callbacks.model_checkpoint.every_n_train_steps=2",
+            "+callbacks.record._target_=tests.helpers.recording.RecordTraining", f"+callbacks.record.out_dir={record}"]
+    last = run_dir / "checkpoints" / "last.ckpt"
+    run = flexid_train(tmp_path, *args, wait=False)
+    # kill the run as soon as a last.ckpt written mid-epoch is on disk
+    killed, seen = False, None
+    deadline = time.monotonic() + 240
+    while run.poll() is None and time.monotonic() < deadline:
+        stamp = last.stat().st_mtime_ns if last.exists() else None
+        if stamp is not None and stamp != seen:
+            seen = stamp
+            if in_epoch(torch.load(last, map_location="cpu", weights_only=True)) > 0:
+                os.killpg(run.pid, signal.SIGKILL)
+                killed = True
+                break
+        time.sleep(0.01)
+    run.wait()
+    stderr = (tmp_path / "stderr.log").read_text()
+    assert killed, f"no mid-epoch checkpoint before the run ended (rc {run.returncode}):\n{stderr[-3000:]}"
+    saved = torch.load(last, map_location="cpu", weights_only=True)  # a step or two on from the one seen
+    steps_per_epoch = _training_batches(campaign, batch_size=16)
+    assert saved["global_step"] == saved["epoch"] * steps_per_epoch + in_epoch(saved)
+    assert 0 < in_epoch(saved) < steps_per_epoch  # killed mid-epoch
+
+    resumed = flexid_train(tmp_path, *args, "ckpt_path=last")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    seen_by_resumed = json.loads((record / "rank0.json").read_text())
+    assert seen_by_resumed["start_global_step"] == saved["global_step"] > 0
+    assert seen_by_resumed["start_epoch"] == saved["epoch"]
+    assert seen_by_resumed["end_global_step"] == 2 * steps_per_epoch  # no batch trained twice or skipped
+    assert seen_by_resumed["batches"] == 2 * steps_per_epoch - saved["global_step"]
+
+
 # ---- one writer per run folder -------------------------------------------------------------------
 
 def test_a_second_run_into_a_running_runs_folder_is_refused_naming_its_pid(campaign, tmp_path, monkeypatch, capsys):
