@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import struct
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -291,12 +292,14 @@ def _records(data: bytes):
         position += 9 + length
 
 
-def _restamp_data_crc(data: bytearray) -> bytes:
-    """Write the data-section CRC of ``data`` as it now is into its DataEnd: a file whose every
-    CRC passes, damaged only where a test put it (as a buggy writer would leave it)."""
+def _write_restamped(tmp_path: Path, data: bytearray) -> Path:
+    """``data`` as ``bad.mcap``, its data-section CRC rewritten to match what it now holds: a file
+    whose every CRC passes, damaged only where a test put it (as a buggy writer would leave it)."""
     position = [p for p, opcode, _ in _records(data) if opcode == Opcode.DATA_END][0]
     struct.pack_into("<I", data, position + 9, zlib.crc32(data[:position]))
-    return bytes(data)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    return bad
 
 
 def _first_message_index(data: bytes) -> int:
@@ -314,8 +317,7 @@ def test_a_message_index_offset_outside_the_chunk_is_refused(tmp_path, eolo, off
     data = bytearray(path.read_bytes())
     index = _first_message_index(data)  # channel 1 (/controls) of the first chunk
     struct.pack_into("<Q", data, index + 9 + 6 + 16 * 3 + 8, offset)  # its 4th (time, offset) pair's offset
-    bad = tmp_path / "bad.mcap"
-    bad.write_bytes(_restamp_data_crc(data))
+    bad = _write_restamped(tmp_path, data)
     with pytest.raises(SortieFileError, match=rf"bad.mcap: chunk at byte \d+, channel 1 \(/controls\): {problem}"):
         read_sortie(bad)
 
@@ -326,8 +328,7 @@ def test_a_message_index_pointing_at_another_channels_message_is_refused(tmp_pat
     index = _first_message_index(data)  # channel 1's, then channel 2's (/air_data)
     air_data = next(p for p, opcode, _ in _records(data) if opcode == Opcode.MESSAGE_INDEX and p > index)
     struct.pack_into("<Q", data, index + 9 + 6 + 8, *struct.unpack_from("<Q", data, air_data + 9 + 6 + 8))
-    bad = tmp_path / "bad.mcap"
-    bad.write_bytes(_restamp_data_crc(data))
+    bad = _write_restamped(tmp_path, data)
     with pytest.raises(SortieFileError, match=r"channel 1 \(/controls\): its message index points at a message of "
                                               r"channel 2"):
         read_sortie(bad)
@@ -339,8 +340,7 @@ def test_a_message_index_whose_count_disagrees_with_its_length_is_refused(tmp_pa
     index = _first_message_index(data)
     nbytes, = struct.unpack_from("<I", data, index + 9 + 2)
     struct.pack_into("<I", data, index + 9 + 2, nbytes - 16)  # one pair fewer than the record holds
-    bad = tmp_path / "bad.mcap"
-    bad.write_bytes(_restamp_data_crc(data))
+    bad = _write_restamped(tmp_path, data)
     with pytest.raises(SortieFileError, match=r"message index of chunk 0, channel 1 .*declares \d+; expected a whole "
                                               r"number of 16-byte"):
         read_sortie(bad)
