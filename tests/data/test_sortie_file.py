@@ -18,6 +18,7 @@ from flexid.data.channels import load_channel_set
 from flexid.data.sortie import Sortie, SortieWarning
 from flexid.data.sortie_file import _file_descriptor, read_sortie, recover_sortie, write_sortie
 from flexid.errors import SortieFileError
+from tests.helpers.mcap_bytes import records, without_data_crc
 
 FS = 100.0
 
@@ -281,21 +282,10 @@ def test_failed_write_keeps_the_previous_file(tmp_path, eolo):
 
 # --- lengths and offsets decoded from the file are checked before use ------------------------
 
-def _records(data: bytes):
-    """(byte offset, opcode, content length) of each top-level record up to DataEnd."""
-    position = 8
-    while True:
-        opcode, length = struct.unpack_from("<BQ", data, position)
-        yield position, opcode, length
-        if opcode == Opcode.DATA_END:
-            return
-        position += 9 + length
-
-
 def _write_restamped(tmp_path: Path, data: bytearray) -> Path:
     """``data`` as ``bad.mcap``, its data-section CRC rewritten to match what it now holds: a file
     whose every CRC passes, damaged only where a test put it (as a buggy writer would leave it)."""
-    position = [p for p, opcode, _ in _records(data) if opcode == Opcode.DATA_END][0]
+    position = [p for p, opcode, _ in records(data) if opcode == Opcode.DATA_END][0]
     struct.pack_into("<I", data, position + 9, zlib.crc32(data[:position]))
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
@@ -303,7 +293,7 @@ def _write_restamped(tmp_path: Path, data: bytearray) -> Path:
 
 
 def _first_message_index(data: bytes) -> int:
-    return next(p for p, opcode, _ in _records(data) if opcode == Opcode.MESSAGE_INDEX)
+    return next(p for p, opcode, _ in records(data) if opcode == Opcode.MESSAGE_INDEX)
 
 
 @pytest.mark.parametrize("offset, problem", [
@@ -326,7 +316,7 @@ def test_a_message_index_pointing_at_another_channels_message_is_refused(tmp_pat
     path = write_sortie(tmp_path / "t1.mcap", make_sortie(eolo.channel_names, n=200))
     data = bytearray(path.read_bytes())
     index = _first_message_index(data)  # channel 1's, then channel 2's (/air_data)
-    air_data = next(p for p, opcode, _ in _records(data) if opcode == Opcode.MESSAGE_INDEX and p > index)
+    air_data = next(p for p, opcode, _ in records(data) if opcode == Opcode.MESSAGE_INDEX and p > index)
     struct.pack_into("<Q", data, index + 9 + 6 + 8, *struct.unpack_from("<Q", data, air_data + 9 + 6 + 8))
     bad = _write_restamped(tmp_path, data)
     with pytest.raises(SortieFileError, match=r"channel 1 \(/controls\): its message index points at a message of "
@@ -381,9 +371,8 @@ def test_damaged_metadata_fails_the_data_section_crc_and_a_file_without_one_stil
     with pytest.raises(SortieFileError, match=r"bad.mcap: fails its data-section CRC check \(stored 0x[0-9a-f]{8}, "
                                               r"computed 0x[0-9a-f]{8}\) while every chunk passes its own"):
         read_sortie(bad)
-    position = [p for p, opcode, _ in _records(data) if opcode == Opcode.DATA_END][0]
     unstamped = tmp_path / "no_crc.mcap"
-    unstamped.write_bytes(data[:position + 9] + b"\0\0\0\0" + data[position + 13:])
+    unstamped.write_bytes(without_data_crc(data))
     back = read_sortie(unstamped)
     np.testing.assert_array_equal(back.frame.to_numpy(), read_sortie(path).frame.to_numpy())
     assert back.metadata == read_sortie(path).metadata

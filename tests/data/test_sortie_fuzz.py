@@ -20,7 +20,6 @@ file of 1-MiB chunks. Run with ``-s`` to see the outcome counts.
 """
 from __future__ import annotations
 
-import struct
 import warnings
 from collections import Counter
 from pathlib import Path
@@ -33,6 +32,7 @@ from flexid.data.channels import load_channel_set
 from flexid.data.sortie import Sortie
 from flexid.data.sortie_file import read_sortie, recover_sortie, write_sortie
 from flexid.errors import FlexidError
+from tests.helpers.mcap_bytes import without_data_crc
 
 FS_HZ = 25.0
 MUTATIONS = ("flip", "scatter", "truncate", "overwrite", "delete", "insert")
@@ -46,16 +46,6 @@ def tiny_sortie(seconds: float = 4.0, fs_hz: float = FS_HZ) -> Sortie:
     metadata = {"fs_hz": fs_hz, "aircraft": "test", "configuration": {"mass_kg": 8.87, "span_m": 4.0},
                 "noise_sigma": {"p_dps": 0.1}}
     return Sortie("fuzz", metadata, frame, attachments={"sensor_positions.json": b'{"a01z_mps2": [0, 0.2, 0]}'})
-
-
-def without_data_crc(data: bytes) -> bytes:
-    """The same file with DataEnd's data-section CRC set to 0 ("not computed")."""
-    position = 8
-    while True:
-        opcode, length = struct.unpack_from("<BQ", data, position)
-        if opcode == 0x0F:  # DataEnd
-            return data[:position + 9] + b"\0\0\0\0" + data[position + 13:]
-        position += 9 + length
 
 
 def mutate(data: bytes, rng: np.random.Generator, kind: str | None = None) -> tuple[bytes, str]:
