@@ -27,20 +27,17 @@ DEMO := outputs/demo
 # network call per step, so each epoch sees every 10th (FFNN) or 20th (LSTM) training window:
 # all of the training flights, thinned. The FFNN is the best_ffnn recipe cut to its first
 # epoch of full 3-s rollouts (its best on the validation sortie): a 3-row window over a
-# least-squares ARX trained with it, increment targets. The LSTM is a small one (1 x 64, 0.2-s
-# window, 1-s rollouts, about two minutes on two cores) and predicts the absolute states: with increments
-# it is better over seconds but its fed-back state runs away over minutes on the held-out
-# sortie flown slower than any training one. The third run is the linear baseline trained as the
-# FFNN is (experiment=linear_output_error, cut to 4 epochs too): the best linear model in free-run,
-# which the networks have to beat beside persistence and the least-squares ARX.
+# least-squares ARX trained with it, increment targets. The LSTM is the best_lstm recipe cut the
+# same way: the same structure with a 1 x 64 LSTM over the ARX, its state carried from a 3-row
+# burn-in (about two minutes on two cores). The third run is the linear baseline trained as the
+# FFNN is (experiment=linear_output_error, cut to 4 epochs too): the best linear model in
+# free-run, which the networks have to beat beside persistence and the least-squares ARX.
 demo: $(STAMP)
 	@test -f $(CAMPAIGN)/manifest.yaml || $(BIN)/flexid-simulate out_dir=$(CAMPAIGN)
 	$(BIN)/flexid-data inspect --brief $(CAMPAIGN)
 	rm -rf $(DEMO)
 	$(BIN)/flexid-train experiment=best_ffnn trainer.max_epochs=4 hydra.run.dir=$(DEMO)/ffnn
-	$(BIN)/flexid-train model=lstm model.hidden_size=64 model.num_layers=1 data.window=20 loss=simulation \
-		loss.horizon_s=1.0 loss.curriculum_epochs=3 data.stride=20 data.batch_size=128 trainer.max_epochs=4 \
-		data.target_mode=absolute trainer.gradient_clip_val=1.0 hydra.run.dir=$(DEMO)/lstm
+	$(BIN)/flexid-train experiment=best_lstm trainer.max_epochs=4 hydra.run.dir=$(DEMO)/lstm
 	$(BIN)/flexid-train experiment=linear_output_error trainer.max_epochs=4 hydra.run.dir=$(DEMO)/linear_output_error
 	$(BIN)/flexid-evaluate run=$(DEMO)/ffnn
 	$(BIN)/flexid-evaluate run=$(DEMO)/lstm

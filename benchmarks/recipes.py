@@ -1,8 +1,9 @@
 """The recipes against the baselines on the held-out sorties: trains each ``experiment=<recipe>``
 on the default campaign (or the one named), evaluates it with flexid-evaluate and prints the
 mean NRMSE over the outputs, pooled over the held-out sorties, one-step, free-run 1 s and 5 s and
-over whole segments, beside persistence and the least-squares ARX on the same samples, with the
-training wall time and each target of issue 12 checked.
+over whole segments, beside persistence and the least-squares ARX (the run's window, and tuned on
+the validation sortie) on the same samples, with the training wall time and each target of issue
+12 checked.
 
     python benchmarks/recipes.py                     # best_ffnn, best_lstm, best_subnet, linear_output_error
     python benchmarks/recipes.py --recipes best_subnet --channels rigid
@@ -62,10 +63,12 @@ def main() -> None:
         table = summary(run_dir)
         timing = run_dir / "train_seconds.txt"
         seconds = float(timing.read_text()) if timing.is_file() else float("nan")  # nan: trained elsewhere
-        baseline = table[["persistence", "linear_arx"]].min(axis=1)
+        baselines = {"persistence": "persistence", "linear_arx": "linear ARX", "linear_arx_tuned": "linear ARX tuned"}
+        present = [b for b in baselines if b in table]  # evaluations before the tuned ARX lack it
+        baseline = table[present].min(axis=1)
         for mode in MODES:
             rows.append({"recipe, mode": f"{recipe}, {mode}", "network": table.network[mode],
-                         "persistence": table.persistence[mode], "linear ARX": table.linear_arx[mode],
+                         **{baselines[b]: table[b][mode] for b in present},
                          "network / better baseline": table.network[mode] / baseline[mode],
                          "training s": seconds})
     frame = pd.DataFrame(rows).set_index("recipe, mode")

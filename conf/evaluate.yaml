@@ -23,6 +23,13 @@ free_run:
 baselines:
   arx_max_windows: 60000   # training windows (evenly spaced) the linear ARX is fitted on
   arx_ridge: 1.0e-8        # relative ridge: neighbouring 100 Hz rows are nearly collinear
+  # The linear ARX worth beating ("linear ARX tuned"): least squares on every training window
+  # (stride 1), its lag order and relative ridge chosen among these by the one-step error on
+  # the run's validation sorties. Its lags may exceed the network's window: every predictor is
+  # then scored from that many rows into each segment, the same rows for all.
+  tuned_arx: true
+  tuned_arx_lags: [1, 2, 3, 5, 10, 20]
+  tuned_arx_ridges: [1.0e-8, 1.0e-6, 1.0e-4, 1.0e-2]
 # An LSTM: window re-runs every window from a zero state (the model as trained, ~50 recurrent
 # steps per prediction); stream carries the state from row to row (one step per prediction,
 # ~6x faster overall); auto checks the two against each other on the held-out sorties and

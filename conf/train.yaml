@@ -36,12 +36,14 @@ validation:
   horizons_s: [1.0, 5.0]
   start_every_s: 2.0
   max_trajectories: 256
-# true: the network (model=ffnn or narx) learns the residual of a least-squares ARX of its own
-# window (linear + neural, the RBF study's hybrid HMLP): the ARX is fitted on the training
+# true: the network (model=ffnn, narx or lstm) learns the residual of a least-squares ARX of its
+# own window (linear + neural, the RBF study's hybrid HMLP): the ARX is fitted on the training
 # windows before training, the network's output layer starts at zero. The ARX is kept fixed
 # unless train_linear_skip=true, which trains it with the network from its fit.
+# linear_skip_rows: the ARX's lags, the last rows of the window it reads (null: all of them).
 linear_skip: false
 train_linear_skip: false
+linear_skip_rows: null
 # torch intra-op threads; null keeps torch's default (one per core).
 threads: null
 # Seconds of the fixed validation segment drawn in TensorBoard at each validation epoch.

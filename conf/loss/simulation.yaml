@@ -11,6 +11,7 @@ loss:
   _target_: flexid.training.rollout.SimulationLoss
   horizon_s: 2.0
   curriculum_epochs: 4
+  one_step_weight: 0.0     # plus this much of the one-step loss (normalised targets)
 optimized_metric: val/rmse_norm_free_run_5s/mean
 optim:
   monitor: ${optimized_metric}

@@ -44,23 +44,25 @@ def evaluate_config(run: Path, *overrides: str):
     return cfg
 
 
-@pytest.mark.parametrize("model", ["ffnn", "lstm"])
-def test_evaluation_scores_every_mode_on_the_same_samples(trained_runs, model):
+@pytest.mark.parametrize("model, tuned_lag", [("ffnn", 1), ("lstm", 1), ("ffnn", 12), ("lstm", 12)])
+def test_evaluation_scores_every_mode_on_the_same_samples(trained_runs, model, tuned_lag):
     campaign, runs = trained_runs
-    evaluation = evaluate(evaluate_config(runs[model]))
+    evaluation = evaluate(evaluate_config(runs[model], f"baselines.tuned_arx_lags=[{tuned_lag}]"))
     metrics = evaluation.metrics
     assert list(metrics.columns) == METRIC_COLUMNS
     assert set(metrics["mode"]) == {"one_step", "free_run_0.1s", "free_run_0.5s", "free_run_segment"}
-    assert set(metrics.predictor) == {"network", "persistence", "linear_arx"}
+    assert set(metrics.predictor) == {"network", "persistence", "linear_arx", "linear_arx_tuned"}
     assert set(metrics.sortie) == {"te1", "te2", "all"} and metrics.held_out.all()
     # same samples for every predictor: equal counts per (mode, sortie)
     counts = metrics[metrics.channel == "airspeed_mps"].groupby(["mode", "sortie"]).n.nunique()
     assert (counts == 1).all()
-    window = evaluation.window
+    span = max(evaluation.window, tuned_lag)  # the longest window among the predictors
+    assert any(f"lag order {tuned_lag} " in note for note in evaluation.notes)
+    assert any("every predictor is scored from row 12" in note for note in evaluation.notes) == (span == 12)
     one_step = metrics[(metrics["mode"] == "one_step") & (metrics.channel == "airspeed_mps")].set_index(
         ["sortie", "predictor"]).n
-    # te1 has a gap: segments of 150 and 247 rows each lose `window` rows to the first window
-    assert one_step["te1", "network"] == (150 - window) + (247 - window)
+    # te1 has a gap: segments of 150 and 247 rows each lose `span` rows to the first window
+    assert one_step["te1", "network"] == (150 - span) + (247 - span)
     assert one_step["all", "network"] == one_step["te1", "network"] + one_step["te2", "network"]
     segment = metrics[(metrics["mode"] == "free_run_segment") & (metrics.channel == "q_dps")].set_index(
         ["sortie", "predictor"]).n
@@ -73,6 +75,18 @@ def test_evaluation_scores_every_mode_on_the_same_samples(trained_runs, model):
     assert persistence.skill_vs_persistence.isna().all()
     network = metrics[(metrics.predictor == "network") & (metrics.channel == "q_dps")]
     assert network.skill_vs_persistence.notna().all() and network.skill_vs_arx.notna().all()
+
+
+def test_the_tuned_arx_of_one_lag_and_the_smallest_ridge_is_the_runs_own_arx_on_every_window(trained_runs):
+    """The tuned ARX's normal equations come from runs of rows, the run's ARX's from gathered
+    windows: given the same lag, ridge and (stride 1) windows they are the same model."""
+    campaign, runs = trained_runs
+    evaluation = evaluate(evaluate_config(runs["ffnn"], "baselines.tuned_arx_lags=[1]",
+                                          "baselines.tuned_arx_ridges=[1.0e-8]", "baselines.arx_max_windows=1000000"))
+    pooled = evaluation.metrics[(evaluation.metrics.sortie == "all") & (evaluation.metrics.channel != "mean")]
+    rmse = pooled.pivot_table(index=["mode", "channel"], columns="predictor", values="rmse")
+    np.testing.assert_allclose(rmse["linear_arx_tuned"], rmse["linear_arx"], rtol=1e-4)
+    assert not np.allclose(rmse["linear_arx"], rmse["persistence"], rtol=1e-2)
 
 
 def test_the_one_step_noise_floor_is_the_mean_of_sigma_over_each_outputs_spread():

@@ -142,6 +142,28 @@ def test_streaming_lstm_is_the_windowed_model_when_memory_is_shorter_than_the_wi
                                one_step(remembering, rows, first, window, feedback), atol=1e-6)
 
 
+def test_a_streamed_lstm_over_a_linear_skip_adds_the_arx_of_the_last_rows_as_the_windowed_model_does():
+    from flexid.models.linear import LinearSkip
+
+    torch.manual_seed(1)
+    window, lags = 6, 2
+    norm = Normalizer(5, 3, target_mode="absolute")
+    feedback = Feedback(norm, [0, 1, 2], [False, False, False])
+    rows = torch.randn(300, 5)
+    starts = np.concatenate([np.arange(0, 120), np.arange(150, 290)])
+    memoryless = _memoryless_or_not(LSTMNet(5, window, 3, hidden_size=8), -1e4, recurrent=False)
+    skip = LinearSkip(LinearARX(5, lags, 3), memoryless).eval()
+    with torch.no_grad():
+        memoryless.head.weight.normal_()  # the skip starts the read-out at zero
+        skip.linear.linear.weight.normal_(0.0, 0.2)
+    streaming = free_run_module.StreamingLSTM(skip)
+    exact = one_step(skip, rows, starts, window, feedback)
+    np.testing.assert_allclose(one_step(streaming, rows, starts, window, feedback), exact, atol=1e-5)
+    np.testing.assert_allclose(free_run(streaming, rows, np.array([0, 150]), 60, window, feedback),
+                               free_run(skip, rows, np.array([0, 150]), 60, window, feedback), atol=1e-4)
+    assert not np.allclose(exact, one_step(memoryless, rows, starts, window, feedback), atol=1e-2)  # the ARX counts
+
+
 def test_flexid_evaluate_streams_an_lstm_only_when_the_check_agrees():
     from flexid.evaluation.evaluate import _lstm_network
 

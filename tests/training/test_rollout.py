@@ -60,6 +60,26 @@ def test_one_rollout_step_is_the_one_step_error_in_the_inputs_units():
     torch.testing.assert_close(loss, expected)
 
 
+def test_a_one_step_weight_adds_that_much_of_the_one_step_loss_to_the_rollout_loss():
+    from flexid.training.module import IdentificationModule
+
+    torch.manual_seed(5)
+    norm = increment_normalizer([0.0, 1.0, -1.0], [1.0, 2.0, 0.5], [0.1, 0.3])
+    model = FFNN(3, 2, 2, hidden_sizes=(4,)).double()
+    sequences, y = torch.randn(6, 2 + 5, 3, dtype=torch.float64), torch.randn(6, 2, dtype=torch.float64)
+    losses = {}
+    for weight in (0.0, 0.25):
+        module = IdentificationModule(model, norm, ["x1", "x2"], [False, False], torch.optim.Adam, window=2,
+                                      loss=SimulationLoss(horizon_s=0.05, curriculum_epochs=0, one_step_weight=weight))
+        module.log = lambda *args, **kwargs: None  # no trainer to log to
+        losses[weight] = module._multi_step((sequences, y))
+    rollout_loss, first = simulation_error(model, sequences, 2, 5, Feedback.of(norm, [False, False]))
+    torch.testing.assert_close(losses[0.0], rollout_loss)
+    torch.testing.assert_close(losses[0.25], rollout_loss + 0.25 * nn.functional.mse_loss(first, y))
+    with pytest.raises(ConfigError, match="loss.one_step_weight must be a number >= 0"):
+        SimulationLoss(one_step_weight=-1.0)
+
+
 def test_the_curriculum_grows_from_one_step_to_the_horizon():
     loss = SimulationLoss(horizon_s=2.0, curriculum_epochs=4)
     steps = [loss.steps(epoch, 200) for epoch in range(6)]
@@ -147,6 +167,43 @@ def test_an_lstm_rolls_out_from_its_burn_in_window_with_its_state_carried(activa
     torch.testing.assert_close(loss, (torch.stack(errors) ** 2).mean())
 
 
+def lstm_over_a_linear_skip(window: int, lags: int) -> nn.Module:
+    """An LSTM under a random ARX of the last ``lags`` rows, its read-out random too (the skip
+    starts it at zero), so that both parts move every prediction."""
+    from flexid.models.linear import LinearARX, LinearSkip
+    from flexid.models.lstm import LSTMNet
+
+    skip = LinearSkip(LinearARX(3, lags, 2), LSTMNet(3, window, 2, hidden_size=5, num_layers=2)).double()
+    with torch.no_grad():
+        for layer in (skip.network.head, skip.linear.linear):
+            layer.weight.normal_(0.0, 0.3)
+            layer.bias.normal_(0.0, 0.3)
+    return skip
+
+
+def test_an_lstm_over_a_linear_skip_rolls_out_with_the_arx_of_its_last_rows():
+    """The LSTM's state carried as without the skip; the ARX reads the last ``lags`` rows of the
+    rolling window, fed-back states included."""
+    torch.manual_seed(4)
+    norm = increment_normalizer([0.0, 0.5, -0.5], [1.0, 2.0, 0.5], [0.1, 0.3])
+    feedback = Feedback.of(norm, [False, False])
+    skip = lstm_over_a_linear_skip(window=6, lags=2)
+    sequences = torch.randn(3, 6 + 4, 3, dtype=torch.float64)
+    loss, first = simulation_error(skip, sequences, 6, 4, feedback)
+    torch.testing.assert_close(first, skip(sequences[:, :6]))
+    net, state = skip.network, (torch.zeros(2, 3, 5, dtype=torch.float64),) * 2
+    for t in range(6):
+        state = net.step(sequences[:, t], state)
+    rows, errors = list(sequences[:, :6].unbind(1)), []
+    for k in range(4):
+        prediction = net.head(state[0][-1]) + skip.linear(torch.stack(rows[-2:], dim=1))
+        absolute = feedback.absolute(rows[-1], prediction)
+        errors.append(feedback.fed_states(absolute) - sequences[:, 6 + k, 1:])
+        rows.append(feedback.next_row(sequences[:, 6 + k], absolute))
+        state = net.step(rows[-1], state)
+    torch.testing.assert_close(loss, (torch.stack(errors) ** 2).mean())
+
+
 def test_sequence_training_gives_on_its_burn_in_row_the_window_to_one_loss():
     torch.manual_seed(3)
     from flexid.models.lstm import LSTMNet
@@ -168,4 +225,12 @@ def test_sequence_training_gives_on_its_burn_in_row_the_window_to_one_loss():
     torch.testing.assert_close(first, net(sequences[:, :6]))
     # the burn-in's last row: exactly the window-to-one loss; every later row: that of its prefix
     per_row = torch.stack([window_to_one(rows) for rows in range(6, 11)])
+    torch.testing.assert_close(loss, per_row.mean())
+
+    # over a linear skip: each prefix's LSTM plus the ARX of the prefix's last rows
+    skip = lstm_over_a_linear_skip(window=6, lags=3)
+    loss, first = sequence_error(skip, sequences, 6, norm, feedback)
+    torch.testing.assert_close(first, skip(sequences[:, :6]))
+    per_row = torch.stack([nn.functional.mse_loss(skip.network(sequences[:, :rows]) + skip.linear(
+        sequences[:, rows - 3:rows]), target[:, rows - 1]) for rows in range(6, 11)])
     torch.testing.assert_close(loss, per_row.mean())

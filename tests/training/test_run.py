@@ -307,6 +307,28 @@ def test_an_lstm_trained_by_simulation_error_is_evaluated_with_the_state_handlin
     assert np.isfinite(network.rmse).all()
 
 
+def test_an_lstm_over_a_linear_skip_trains_over_the_arx_of_its_last_rows_and_is_evaluated_streaming(campaign,
+                                                                                                       tmp_path):
+    from flexid.config import compose as flexid_compose
+    from flexid.evaluation.evaluate import evaluate
+    from flexid.models.linear import LinearARX, LinearSkip
+
+    metrics, module = train_in_process(tmp_path / "run", campaign, "debug=fast", "model=lstm", "model.hidden_size=8",
+                                       "model.num_layers=1", "data.window=4", "linear_skip=true", "linear_skip_rows=2",
+                                       "loss=simulation", "loss.horizon_s=0.1", "validation.horizons_s=[0.1,0.5]",
+                                       "optimized_metric=val/rmse_norm_free_run_0.5s/mean")
+    assert isinstance(module.model, LinearSkip) and np.isfinite(metrics["val/rmse_norm_free_run_0.5s/mean"])
+    datamodule = module.trainer.datamodule
+    x, y = datamodule.gather("train", np.arange(datamodule.num_windows("train")))
+    fitted = LinearARX.fit([(x[:, 2:4], y)])  # the window's last two rows, kept fixed while the LSTM trained
+    torch.testing.assert_close(module.model.linear.linear.weight, fitted.linear.weight)
+    evaluation = evaluate(flexid_compose("evaluate", [f"run={tmp_path / 'run'}", "free_run.horizons_s=[0.1]",
+                                                      "figures=false"]))
+    assert any("the state handling it was trained with" in note for note in evaluation.notes)
+    network = evaluation.metrics[(evaluation.metrics.predictor == "network") & (evaluation.metrics.channel != "mean")]
+    assert np.isfinite(network.rmse).all()
+
+
 def test_an_lstm_trains_on_sequences_whose_targets_are_the_data_modules(campaign, tmp_path):
     from flexid.training.rollout import sequence_error
 
@@ -425,10 +447,13 @@ BAD_SETTINGS = {
     "a free-run longer than the validation segments": (["loss=simulation"], "needs 501 continuous validation rows"),
     "sequence training of a fixed-window model": (["loss=sequence", "optimized_metric=val/rmse_norm/mean"],
                                                   "loss=sequence trains a recurrent model"),
-    "a linear skip under a recurrent model": (["model=lstm", "linear_skip=true"],
-                                              "linear_skip=true trains a fixed-window network"),
+    "a linear skip under a state-space model": (["model=subnet", "linear_skip=true", "optimized_metric=val/loss"],
+                                                "model=ffnn, narx or lstm, not SUBNET"),
     "a trained linear skip without the linear skip": (["train_linear_skip=true"],
                                                        "set linear_skip=true as well"),
+    "ARX lags without the linear skip": (["linear_skip_rows=2"], "set linear_skip=true as well"),
+    "ARX lags beyond the window": (["linear_skip=true", "data.window=2", "linear_skip_rows=3"],
+                                   "linear_skip_rows must be a whole number of rows from 1 to data.window=2"),
     "a state-space model trained one step ahead": (["model=subnet", "loss=one_step"],
                                                    "model=subnet learns its state transition only from rollouts"),
 }

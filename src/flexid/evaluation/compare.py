@@ -25,7 +25,7 @@ METRIC_TITLES = {"rmse": "RMSE (physical units)", "nrmse": "NRMSE", "r2": "R²",
 # table shows NRMSE; the dimensionless metrics show their own mean.
 DIMENSIONLESS = ("nrmse", "r2", "fit_pct")
 KNOWN_MODES = ("one_step", "free_run_1s", "free_run_5s", "free_run_segment")
-BASELINES = {"persistence": "persistence", "linear_arx": "linear ARX"}
+BASELINES = {"persistence": "persistence", "linear_arx": "linear ARX", "linear_arx_tuned": "linear ARX tuned"}
 KEY = ["predictor", "mode", "sortie", "channel"]
 REQUIRED = ["run", "model", "window", *KEY, "held_out", *METRICS]
 TEXT_COLUMNS = {name: str for name in ("run", "model", *KEY)}  # a run named "001" stays "001"
@@ -124,7 +124,7 @@ def comparison_table(frames: list[pd.DataFrame], metric: str = "rmse", mode: str
     channel_sets = [str(f["channel_set"].iloc[0]) if "channel_set" in f else "" for f in frames]
     for predictor, name in BASELINES.items():
         # Persistence depends on the outputs alone; the ARX also on the inputs, the channel set.
-        keys = [(on, cs if predictor == "linear_arx" else "") for on, cs in zip(samples, channel_sets)]
+        keys = [(on, cs if predictor != "persistence" else "") for on, cs in zip(samples, channel_sets)]
         groups = list(dict.fromkeys(keys))
         for key in groups:
             (window, count), channel_set = key

@@ -36,15 +36,13 @@ from flexid.errors import ConfigError, MissingChannelsError
 from flexid.evaluation.free_run import free_run, one_step, streaming_disagreement
 from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, skill
 from flexid.evaluation.predictors import Persistence
-from flexid.models.linear import LinearARX
-from flexid.models.lstm import LSTMNet
+from flexid.models.linear import LinearARX, NormalEquations
 from flexid.training.module import IdentificationModule
-from flexid.training.rollout import Feedback, StreamingLSTM
+from flexid.training.rollout import Feedback, StreamingLSTM, is_recurrent
 from flexid.training.run import load_checkpoint
 
 log = logging.getLogger(__name__)
 
-PREDICTORS = ("network", "persistence", "linear_arx")
 METRIC_COLUMNS = ["run", "model", "window", "channel_set", "predictor", "mode", "sortie", "held_out", "channel", "n", "rmse",
                   "nrmse", "r2", "fit_pct", "max_abs_error", "noise_sigma", "rmse_over_sigma",
                   "skill_vs_persistence", "skill_vs_arx"]
@@ -207,6 +205,40 @@ def fit_linear_arx(datamodule: SortieDataModule, max_windows: int, ridge: float,
     return LinearARX.fit(batches, ridge=ridge), len(ids)
 
 
+def fit_tuned_arx(run_data: dict, data_dir: Path, module: IdentificationModule, lags,
+                  ridges) -> tuple[LinearARX, str]:
+    """The linear ARX worth beating: least squares on every training window (stride 1, not the
+    run's), its lag order and ridge chosen by the one-step error on the run's validation sorties
+    (:meth:`LinearARX.tune`); returns it and a line for the report's notes."""
+    longest = max(int(lag) for lag in lags)
+    # One-row windows at stride 1: every row beside its target, in runs of consecutive rows
+    # (a segment's rows with a target), from which the normal equations of every window follow.
+    datamodule = training_data(dict(run_data, window=1, delays=None, stride=1, rollout_s=0.0), data_dir, module)
+
+    def runs(split: str) -> list[tuple[np.ndarray, np.ndarray]]:
+        x, y = datamodule.gather(split, np.arange(datamodule.num_windows(split)))
+        where = datamodule.windows(split)
+        sortie, segment, row = (where[c].to_numpy() for c in ("sortie_id", "segment", "start_row"))
+        breaks = np.flatnonzero((sortie[1:] != sortie[:-1]) | (segment[1:] != segment[:-1]) | (np.diff(row) != 1)) + 1
+        edges = [0, *breaks, len(row)]
+        return [(x[a:b, 0].numpy(), y[a:b].numpy()) for a, b in zip(edges[:-1], edges[1:])]
+
+    try:
+        fit = NormalEquations.of_runs(runs("train"), longest)
+        arx, lag, ridge, scores = LinearARX.tune(fit, NormalEquations.of_runs(runs("validation"), longest),
+                                                 [int(v) for v in lags], [float(v) for v in ridges])
+        arx_windows = fit.count
+    except ValueError as error:
+        raise ConfigError(f"the tuned linear ARX (baselines.tuned_arx_lags={list(lags)}): {error}; give shorter lags "
+                          f"or baselines.tuned_arx=false") from error
+    note = (f"linear ARX tuned: lag order {lag} and relative ridge {ridge:g}, chosen among lags {sorted(set(lags))} "
+            f"and ridges {sorted(set(ridges))} by the one-step error on the validation sorties "
+            f"{', '.join(datamodule.sortie_ids('validation'))} (mean RMSE in normalised targets {scores[lag, ridge]:.4g}; "
+            f"the smallest lag, then the largest ridge, within 0.5 % of the best {min(scores.values()):.4g}); least "
+            f"squares on all {arx_windows:,} training windows")
+    return arx, note
+
+
 NEAR_COPY_CORRELATION = 0.99
 # A held-out input moving more than this many times as much as in training (std against std):
 # turbulence and maneuvers of a different intensity change a spread by a factor of two or so;
@@ -265,7 +297,7 @@ LSTM_STATES = ("auto", "window", "stream")
 STREAMING_TOLERANCE = 0.01
 
 
-def _lstm_network(net: LSTMNet, lstm_state: str, rows: torch.Tensor, measured: np.ndarray, starts: np.ndarray,
+def _lstm_network(net: torch.nn.Module, lstm_state: str, rows: torch.Tensor, measured: np.ndarray, starts: np.ndarray,
                   window: int, horizon: int, feedback: Feedback, free_run_steps: int, notes: list[str]):
     """The LSTM as evaluated: exact (every window from a zero state, as trained) or streaming
     (:class:`StreamingLSTM`, the state carried), the two measured against each other first
@@ -434,6 +466,18 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     predictors["linear_arx"] = arx.eval()
     notes.append(f"linear ARX: {window * len(channels.feature_names) + 1} coefficients per target, least squares on "
                  f"{fitted_on:,} training windows (evenly spaced; baselines.arx_max_windows)")
+    # Each predictor reads its own last rows of one evaluation window, the longest of theirs, so
+    # that all of them predict exactly the same rows.
+    windows = dict.fromkeys(predictors, window)
+    if cfg.baselines.tuned_arx:
+        tuned, note = fit_tuned_arx(run_data, data_dir, module, cfg.baselines.tuned_arx_lags,
+                                    cfg.baselines.tuned_arx_ridges)
+        predictors["linear_arx_tuned"], windows["linear_arx_tuned"] = tuned.eval(), tuned.window
+        notes.append(note)
+    span = max(windows.values())
+    if span > window:
+        notes.append(f"every predictor is scored from row {span} of each segment on (the tuned ARX's {span} lags), "
+                     f"not row {window}: the same rows for all of them")
     if copies and horizon == 1:
         notes.append(f"NEAR-COPIES: free-run feeds measured inputs that copy predicted outputs (|corr| > "
                      f"{NEAR_COPY_CORRELATION} over the training rows, within segments): {'; '.join(copies)}. "
@@ -443,15 +487,16 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     # every sortie in one batch (a loop over time steps, not over sorties or segments).
     offsets = np.cumsum([0] + [len(s.time_s) for s in sorties])
     rows = torch.cat([s.rows for s in sorties])
-    plans = [_plans(s, window, horizon, fs_hz, cfg) for s in sorties]
-    if isinstance(module.model, LSTMNet) and info["config"].get("loss") and str(cfg.lstm_state) == "auto":
+    plans = [_plans(s, span, horizon, fs_hz, cfg) for s in sorties]
+    if is_recurrent(module.model) and info["config"].get("loss") and str(cfg.lstm_state) == "auto":
         # Trained by simulation error, the LSTM ran with its state carried from its burn-in
         # window on (training.rollout.training_stepper): that is the model, and it is evaluated so.
         predictors["network"] = StreamingLSTM(module.model)
         notes.append("LSTM evaluated streaming, its state carried from row to row after a window from zero: the "
                      "state handling it was trained with (loss=simulation)")
-    elif isinstance(module.model, LSTMNet) and window > 1:
-        one_step_starts = np.concatenate([plan["one_step"][0] + offset for plan, offset in zip(plans, offsets)])
+    elif is_recurrent(module.model) and window > 1:
+        one_step_starts = np.concatenate([plan["one_step"][0] + offset + span - window
+                                          for plan, offset in zip(plans, offsets)])
         longest = max([round(float(h) * fs_hz) for h in cfg.free_run.horizons_s] if horizon == 1 else [0])
         predictors["network"] = _lstm_network(module.model, str(cfg.lstm_state), rows,
                                               np.concatenate([s.measured for s in sorties]), one_step_starts, window,
@@ -461,23 +506,24 @@ def evaluate(cfg: DictConfig) -> Evaluation:
         starts = np.concatenate([plan[mode][0] + offset for plan, offset in zip(plans, offsets)])
         owner = np.concatenate([np.full(len(plan[mode][0]), k) for k, plan in enumerate(plans)])
         if mode == "one_step":
-            predicted_all = {name: one_step(p, rows, starts, window, feedback, int(cfg.batch_size))
-                             for name, p in predictors.items()}
+            predicted_all = {name: one_step(p, rows, starts + span - windows[name], windows[name], feedback,
+                                            int(cfg.batch_size)) for name, p in predictors.items()}
         else:
             steps = np.concatenate([np.broadcast_to(plan[mode][1], plan[mode][0].shape) for plan in plans])
-            predicted_all = {name: free_run(p, rows, starts, steps, window, feedback) for name, p in predictors.items()}
+            predicted_all = {name: free_run(p, rows, starts + span - windows[name], steps, windows[name], feedback)
+                             for name, p in predictors.items()}
         pooled = {"measured": [], "predicted": {name: [] for name in predictors}}
         for k, sortie in enumerate(sorties):
             mine = owner == k
             local = starts[mine] - offsets[k]
             if mode == "one_step":
-                target_rows = local + window - 1 + horizon
+                target_rows = local + span - 1 + horizon
                 measured, time_s = sortie.measured[target_rows], sortie.time_s[target_rows]
                 predicted = {name: values[mine] for name, values in predicted_all.items()}
             else:
                 trajectories = {name: values[mine] for name, values in predicted_all.items()}
                 n_steps = next(iter(trajectories.values())).shape[1]
-                index = np.minimum(local[:, None] + window + np.arange(n_steps)[None, :], len(sortie.time_s) - 1)
+                index = np.minimum(local[:, None] + span + np.arange(n_steps)[None, :], len(sortie.time_s) - 1)
                 valid = np.arange(n_steps)[None, :] < steps[mine][:, None]
                 measured_3d = sortie.measured[index]
                 measured, time_s = measured_3d[valid], sortie.time_s[index][valid]

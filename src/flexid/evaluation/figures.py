@@ -6,7 +6,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 PREDICTOR_STYLE = {"network": ("tab:red", "-"), "persistence": ("tab:gray", "--"), "linear_arx": ("tab:green", "-.")}
-PREDICTOR_LABELS = {"network": "network", "persistence": "persistence", "linear_arx": "linear ARX"}
+PREDICTOR_LABELS = {"network": "network", "persistence": "persistence", "linear_arx": "linear ARX",
+                    "linear_arx_tuned": "linear ARX tuned"}
 
 
 def horizon_figure(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str):

@@ -14,19 +14,26 @@ import torch
 from torch import nn
 
 from flexid.evaluation.metrics import errors
+from flexid.models.linear import LinearSkip
 from flexid.models.lstm import LSTMNet
 from flexid.training import rollout
 from flexid.training.rollout import Feedback, StreamingLSTM, windows_at
 
 
-def _streaming_one_step(net: LSTMNet, rows: torch.Tensor, starts: np.ndarray, window: int) -> torch.Tensor:
+def _streaming_one_step(net: LSTMNet | LinearSkip, rows: torch.Tensor, starts: np.ndarray, window: int,
+                        batch_size: int = 4096) -> torch.Tensor:
     """Normalised predictions of every window, the state carried along each run of consecutive
-    starts (one pass of the recurrence over the run's rows, in torch's own loop)."""
-    out = [torch.zeros(0, net.head.out_features)]
+    starts (one pass of the recurrence over the run's rows, in torch's own loop); under a linear
+    skip, plus the ARX of each window."""
+    lstm = net.network if isinstance(net, LinearSkip) else net
+    out = [torch.zeros(0, lstm.head.out_features)]
     for run in _runs(starts):
-        hidden = net.lstm(rows[run[0]:run[-1] + window][None])
-        hidden = hidden[0] if isinstance(hidden, tuple) else hidden  # nn.LSTM: (output, (h, c))
-        out.append(net.head(hidden[0, window - 1:]))
+        y = lstm.sequence(rows[run[0]:run[-1] + window][None])[0, window - 1:]
+        if isinstance(net, LinearSkip):
+            lags = net.linear.window
+            y = y + torch.cat([net.linear(windows_at(rows, chunk + window - lags, lags))
+                               for chunk in torch.as_tensor(run).split(batch_size)])
+        out.append(y)
     return torch.cat(out)
 
 
@@ -62,7 +69,7 @@ def free_run(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, steps
 
 
 @torch.no_grad()
-def streaming_disagreement(net: LSTMNet, rows: torch.Tensor, measured: np.ndarray, one_step_starts: np.ndarray,
+def streaming_disagreement(net: LSTMNet | LinearSkip, rows: torch.Tensor, measured: np.ndarray, one_step_starts: np.ndarray,
                            window: int, horizon: int, feedback: Feedback, free_run_steps: int, samples: int = 2000,
                            trajectories: int = 8) -> dict[str, float]:
     """How far :class:`StreamingLSTM` is from the exact windowed model, per mode: the largest

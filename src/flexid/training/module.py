@@ -30,10 +30,9 @@ from torch import nn
 
 from flexid.data.normalization import Normalizer
 from flexid.data.windows import window_starts
-from flexid.models.lstm import LSTMNet
 from flexid.training.levenberg_marquardt import LMSettings, fit_levenberg_marquardt
 from flexid.training.rollout import (Feedback, SequenceLoss, SimulationLoss, StreamingLSTM, decode_outputs, free_run,
-                                     sequence_error, simulation_error)
+                                     is_recurrent, sequence_error, simulation_error)
 
 
 def wrapped_error_deg(error: torch.Tensor) -> torch.Tensor:
@@ -180,6 +179,8 @@ class IdentificationModule(L.LightningModule):
         else:
             steps = self.loss.steps(self.current_epoch, x.shape[1] - self.window)
             loss, first = simulation_error(self.model, x, self.window, steps, self.feedback)
+            if self.loss.one_step_weight:
+                loss = loss + self.loss.one_step_weight * nn.functional.mse_loss(first, y)
             self.log("train/rollout_steps", float(steps), on_step=False, on_epoch=True, batch_size=x.shape[0])
         self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True, batch_size=x.shape[0])
         self._accumulate("train", x[:, :self.window], first.detach(), y)
@@ -248,7 +249,7 @@ class IdentificationModule(L.LightningModule):
         diverged trajectory counts as an infinite error. An
         LSTM carries its state from row to row (one step per prediction), as it is trained with
         a simulation loss and as flexid-evaluate runs it where its check allows."""
-        predictor = StreamingLSTM(self.model) if isinstance(self.model, LSTMNet) else self.model
+        predictor = StreamingLSTM(self.model) if is_recurrent(self.model) else self.model
         predicted = free_run(predictor, rows.to(self.device), starts, steps, self.window, self.feedback).double().cpu()
         # rows past a trajectory's own length are clamped; its predictions there are NaN, unscored
         rows_landed = torch.as_tensor(starts)[:, None] + self.window + torch.arange(predicted.shape[1])

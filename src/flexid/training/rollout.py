@@ -28,6 +28,7 @@ from torch import nn
 
 from flexid.data.normalization import Normalizer
 from flexid.errors import ConfigError
+from flexid.models.linear import LinearSkip
 from flexid.models.lstm import LSTMNet
 from flexid.models.subnet import SUBNET
 
@@ -162,16 +163,22 @@ class LSTMPipeline:
         return self.net.head(top)
 
 
+def is_recurrent(model: nn.Module) -> bool:
+    """An LSTM, alone or as the network under a linear skip (``linear_skip=true``): the models
+    whose rollouts carry a recurrent state."""
+    return isinstance(model, LSTMNet) or (isinstance(model, LinearSkip) and isinstance(model.network, LSTMNet))
+
+
 class StreamingLSTM(nn.Module):
-    """An :class:`~flexid.models.lstm.LSTMNet` evaluated with its state carried from row to row,
-    instead of re-run from a zero state over each window: one recurrent step per prediction
-    rather than ``window``. Each run of predictions starts with one window from zero, exactly as
+    """An :class:`~flexid.models.lstm.LSTMNet` (alone or under a linear skip) evaluated with its
+    state carried from row to row, instead of re-run from a zero state over each window: one
+    recurrent step per prediction rather than ``window``. Each run of predictions starts with one window from zero, exactly as
     trained; later predictions also remember rows older than the window. Wherever the trained
     network has forgotten those (its forget gates decay the state over the window) it is the
     same model, and :func:`streaming_disagreement` measures that on the data before
     ``flexid-evaluate`` uses it."""
 
-    def __init__(self, net: LSTMNet):
+    def __init__(self, net: LSTMNet | LinearSkip):
         super().__init__()
         self.net = net
 
@@ -180,10 +187,13 @@ class StreamingLSTM(nn.Module):
 
 
 class StreamingStepper:
-    """Free-run of a :class:`StreamingLSTM`: the measured window from zero, then one step per row."""
+    """Free-run of a :class:`StreamingLSTM`: the measured window from zero, then one step per row.
+    Under a linear skip, the ARX reads the last rows of its lags (``linear_skip_rows``), fed-back
+    states included, as it does under an FFNN."""
 
-    def __init__(self, net: LSTMNet):
-        self.net = net
+    def __init__(self, net: LSTMNet | LinearSkip):
+        self.net = net.network if isinstance(net, LinearSkip) else net
+        self.linear = WindowStepper(net.linear) if isinstance(net, LinearSkip) else None
 
     def start(self, windows: torch.Tensor) -> None:
         shape = (self.net.num_layers, windows.shape[0], self.net.hidden_size)
@@ -191,12 +201,17 @@ class StreamingStepper:
         for k in range(windows.shape[1]):
             state = self.net.step(windows[:, k], state)
         self.h, self.c = state
+        if self.linear is not None:
+            self.linear.start(windows[:, -self.linear.predictor.window:])
 
     def push(self, row: torch.Tensor) -> None:
         self.h, self.c = self.net.step(row, (self.h, self.c))
+        if self.linear is not None:
+            self.linear.push(row)
 
     def predict(self) -> torch.Tensor:
-        return self.net.head(self.h[-1])
+        y = self.net.head(self.h[-1])
+        return y if self.linear is None else y + self.linear.predict()
 
 
 class StateSpaceStepper:
@@ -288,10 +303,14 @@ class SimulationLoss:
     Back-propagation runs through the whole rollout. ``n`` grows over the first
     ``curriculum_epochs`` epochs geometrically from 1 step to ``horizon_s`` (0: the full
     horizon from the first epoch), so the model first learns the step, then to stay on course.
+    ``one_step_weight`` adds that much of the one-step loss (``loss=one_step``'s: the first
+    prediction's MSE in normalised targets, where a one-step error is not drowned by the
+    rollout's later ones).
     """
 
     horizon_s: float = 2.0
     curriculum_epochs: int = 4
+    one_step_weight: float = 0.0
 
     def __post_init__(self):
         if isinstance(self.horizon_s, bool) or not isinstance(self.horizon_s, (int, float)) or self.horizon_s <= 0:
@@ -299,6 +318,9 @@ class SimulationLoss:
         if isinstance(self.curriculum_epochs, bool) or not isinstance(self.curriculum_epochs, int) \
                 or self.curriculum_epochs < 0:
             raise ConfigError(f"loss.curriculum_epochs must be a whole number >= 0, got {self.curriculum_epochs!r}")
+        if isinstance(self.one_step_weight, bool) or not isinstance(self.one_step_weight, (int, float)) \
+                or not self.one_step_weight >= 0:
+            raise ConfigError(f"loss.one_step_weight must be a number >= 0, got {self.one_step_weight!r}")
 
     def steps(self, epoch: int, max_steps: int) -> int:
         """Rollout steps at ``epoch``: 1 at the first, ``max_steps`` from epoch
@@ -326,14 +348,20 @@ class SequenceLoss:
             raise ConfigError(f"loss.horizon_s must be a positive number of seconds, got {self.horizon_s!r}")
 
 
-def sequence_error(model: LSTMNet, sequences: torch.Tensor, window: int, normalizer: Normalizer,
+def sequence_error(model: LSTMNet | LinearSkip, sequences: torch.Tensor, window: int, normalizer: Normalizer,
                    feedback: Feedback) -> tuple[torch.Tensor, torch.Tensor]:
     """The sequence loss of ``sequences`` ``(batch, window + n, n_features)``: the one-step MSE,
     in normalised targets, of the predictions after rows ``window − 1 … window + n − 2``, and
     the first of them ``(batch, n_targets)`` (the window-to-one prediction). Each target is the
     next row's state, from the rows themselves (increments from the row before in increment
     mode): every target must be an input, and the inputs unfiltered."""
-    predictions = model.sequence(sequences)[:, window - 1:-1]
+    if isinstance(model, LinearSkip):  # the ARX of the rows that end at each predicting row
+        lags = model.linear.window
+        lstm, ends = model.network, sequences[:, window - lags:-1].unfold(1, lags, 1).transpose(-1, -2)
+        predictions = lstm.sequence(sequences)[:, window - 1:-1] + model.linear(ends.flatten(0, 1)).view(
+            len(sequences), ends.shape[1], -1)
+    else:
+        predictions = model.sequence(sequences)[:, window - 1:-1]
     state = sequences[..., feedback.fed_features] * feedback.fed_std + feedback.fed_mean  # physical
     target = state[:, window:] - (state[:, window - 1:-1] if normalizer.target_mode == "increment" else 0.0)
     target = (target - normalizer.target_mean) / normalizer.target_std
@@ -344,7 +372,7 @@ def training_stepper(model: nn.Module):
     """How a rollout steps ``model`` in training: an LSTM from a zero state over the measured
     window (its burn-in), then one recurrent step per row, the state carried (evaluated the same
     way by flexid-evaluate); any other model as :func:`stepper_for` steps it in free-run."""
-    return stepper_for(StreamingLSTM(model) if isinstance(model, LSTMNet) else model, window=1)
+    return stepper_for(StreamingLSTM(model) if is_recurrent(model) else model, window=1)
 
 
 def simulation_error(model: nn.Module, sequences: torch.Tensor, window: int, steps: int,

@@ -28,7 +28,7 @@ from flexid.models.subnet import SUBNET
 from flexid.training.figures import PredictionFigureCallback
 from flexid.training.levenberg_marquardt import too_large
 from flexid.training.module import IdentificationModule
-from flexid.training.rollout import SequenceLoss, SimulationLoss
+from flexid.training.rollout import SequenceLoss, SimulationLoss, is_recurrent
 from flexid.training.run_lock import RunFolderLock
 
 log = logging.getLogger(__name__)
@@ -42,13 +42,18 @@ def build_module(cfg: DictConfig | dict, sizes: dict[str, int], normalizer: Norm
     accepted = inspect.signature(factory).parameters
     model = factory(**{k: v for k, v in sizes.items() if k in accepted})  # each model takes the sizes it needs
     if cfg.get("linear_skip"):
-        if not isinstance(model, (FFNN, NARX)):
-            raise ConfigError(f"linear_skip=true trains a fixed-window network over a least-squares ARX of its "
-                              f"window: model=ffnn or model=narx, not {type(model).__name__}")
-        model = LinearSkip(LinearARX(sizes["input_size"], sizes["window"], sizes["output_size"]), model,
+        if not isinstance(model, (FFNN, NARX, LSTMNet)):
+            raise ConfigError(f"linear_skip=true trains a network over a least-squares ARX of its window: "
+                              f"model=ffnn, narx or lstm, not {type(model).__name__}")
+        lags = cfg.get("linear_skip_rows") or sizes["window"]
+        if isinstance(lags, bool) or not isinstance(lags, int) or not 1 <= lags <= sizes["window"]:
+            raise ConfigError(f"linear_skip_rows must be a whole number of rows from 1 to data.window="
+                              f"{sizes['window']} (the ARX reads the last rows of the window), or null, got {lags!r}")
+        model = LinearSkip(LinearARX(sizes["input_size"], lags, sizes["output_size"]), model,
                            trainable=bool(cfg.get("train_linear_skip")))
-    elif cfg.get("train_linear_skip"):
-        raise ConfigError("train_linear_skip=true trains the ARX of linear_skip=true: set linear_skip=true as well")
+    elif cfg.get("train_linear_skip") or cfg.get("linear_skip_rows"):
+        raise ConfigError("train_linear_skip and linear_skip_rows set the ARX of linear_skip=true: set "
+                          "linear_skip=true as well")
     optim = cfg.get("optim") or {}
     validation = cfg.get("validation")
     return IdentificationModule(
@@ -92,7 +97,7 @@ def _check_loss_for_model(module: IdentificationModule, datamodule: SortieDataMo
                           "with loss=simulation (model=subnet selects it unless the command line names another loss)")
     if not isinstance(module.loss, SequenceLoss):
         return
-    if not isinstance(module.model, LSTMNet):
+    if not is_recurrent(module.model):
         raise ConfigError(f"loss=sequence trains a recurrent model over a sequence (model=lstm or lstm_paper); "
                           f"{type(module.model).__name__} sees a fixed window: use loss=one_step or loss=simulation")
     if datamodule.prefilter is not None:
@@ -102,10 +107,10 @@ def _check_loss_for_model(module: IdentificationModule, datamodule: SortieDataMo
 
 def _fit_least_squares(model: LinearARX, datamodule: SortieDataModule, setting: str, chunk: int = 4096) -> None:
     """The ARX of ``model=linear`` or under ``linear_skip=true``'s network: least squares of the
-    one-step targets on every training window (a rollout's sample also carries its measured rows
-    after the window), the start training goes on from."""
+    one-step targets on every training window's last ``model.window`` rows (a rollout's sample
+    also carries its measured rows after the window), the start training goes on from."""
     n = datamodule.num_windows("train")
-    batches = ((x[:, :datamodule.window], y) for x, y in
+    batches = ((x[:, datamodule.window - model.window:datamodule.window], y) for x, y in
                (datamodule.gather("train", ids) for ids in np.array_split(np.arange(n), -(-n // chunk))))
     try:
         fitted = LinearARX.fit(batches)  # its default ridge, the evaluation baseline's (baselines.arx_ridge)
