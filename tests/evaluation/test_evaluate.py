@@ -53,6 +53,7 @@ def test_evaluation_scores_every_mode_on_the_same_samples(trained_runs, model, t
     assert set(metrics["mode"]) == {"one_step", "free_run_0.1s", "free_run_0.5s", "free_run_segment"}
     assert set(metrics.predictor) == {"network", "persistence", "linear_arx", "linear_arx_tuned"}
     assert set(metrics.sortie) == {"te1", "te2", "all"} and metrics.held_out.all()
+    assert evaluation.by_maneuver.empty  # the sorties' metadata say nothing of maneuvers
     # same samples for every predictor: equal counts per (mode, sortie)
     counts = metrics[metrics.channel == "airspeed_mps"].groupby(["mode", "sortie"]).n.nunique()
     assert (counts == 1).all()
@@ -87,6 +88,52 @@ def test_the_tuned_arx_of_one_lag_and_the_smallest_ridge_is_the_runs_own_arx_on_
     rmse = pooled.pivot_table(index=["mode", "channel"], columns="predictor", values="rmse")
     np.testing.assert_allclose(rmse["linear_arx_tuned"], rmse["linear_arx"], rtol=1e-4)
     assert not np.allclose(rmse["linear_arx"], rmse["persistence"], rtol=1e-2)
+
+
+def test_samples_are_labelled_by_the_maneuver_flown_at_their_time():
+    from flexid.evaluation.evaluate import STEADY, maneuver_labels, maneuvers_of
+
+    metadata = {"simulator": {"maneuvers": [{"name": "elevator_doublet", "start_s": 1.0, "stop_s": 2.0},
+                                            {"name": "turn", "start_s": 2.5, "stop_s": 3.0}]}}
+    assert maneuvers_of(metadata) == [("elevator_doublet", 1.0, 2.0), ("turn", 2.5, 3.0)]
+    assert maneuvers_of({"maneuvers": [{"name": "x", "start_s": 0, "stop_s": 1}]}) == [("x", 0.0, 1.0)]  # a user's log
+    assert maneuvers_of({}) == []
+    labels = maneuver_labels(np.array([0.5, 1.0, 1.99, 2.0, 2.7, 3.0]), maneuvers_of(metadata))
+    assert list(labels) == [STEADY, "elevator_doublet", "elevator_doublet", STEADY, "turn", STEADY]
+
+
+def test_the_error_by_maneuver_splits_the_pooled_samples_by_what_was_flown(tmp_path):
+    """A campaign whose sorties say when they flew a doublet: each kind's rows count its own
+    samples, add up to the mode's, and give its NRMSE over the mode's spread."""
+    from flexid.evaluation.evaluate import STEADY, maneuver_errors
+    from flexid.evaluation.report import report_markdown, write_outputs
+
+    channels = load_channel_set("eolo")
+    frames = {i: random_walk_frame(channels.channel_names, **spec) for i, spec in TINY_LAYOUT.items()}
+    doublet = {"maneuvers": [{"name": "elevator_doublet", "start_s": 0.5, "stop_s": 1.5}]}
+    campaign = write_campaign(tmp_path / "campaign", frames, TINY_SPLIT, metadata=doublet)
+    run = train_tiny_run(campaign, tmp_path / "run", "data.window=2")
+    evaluation = evaluate(evaluate_config(run, "baselines.tuned_arx_lags=[1]"))
+    table = evaluation.by_maneuver.set_index(["mode", "predictor", "maneuver"]).sort_index()
+    pooled = evaluation.metrics[(evaluation.metrics.sortie == "all") & (evaluation.metrics.channel == "mean")]
+    for mode in ("one_step", "free_run_0.5s"):
+        n = pooled[(pooled["mode"] == mode) & (pooled.predictor == "network")].n.iloc[0]
+        counts = table.loc[(mode, "network")].n
+        assert set(counts.index) == {STEADY, "elevator_doublet"} and counts.sum() == n
+    # one-step targets of the doublet: rows 50..149 of te1 and te2 from row 2 on (window 2)
+    assert table.loc[("one_step", "network", "elevator_doublet"), "n"] == 2 * 100
+    one_step = table.loc["one_step"].nrmse
+    assert np.isfinite(one_step).all() and one_step["network", STEADY] != one_step["network", "elevator_doublet"]
+    # the rows of one kind are maneuver_errors() of those samples alone, on the mode's spread
+    measured, predicted = np.random.default_rng(0).normal(size=(6, 2)), {"p": np.zeros((6, 2))}
+    labels = np.array(["a", "a", "b", "b", "b", "a"], dtype=object)
+    rows = {r["maneuver"]: r for r in maneuver_errors(measured, predicted, labels, [False, False], "one_step")}
+    spread = measured.var(axis=0)
+    expected = np.mean(np.sqrt((measured[labels == "b"] ** 2).mean(axis=0) / spread))
+    assert rows["b"]["n"] == 3 and rows["b"]["nrmse"] == pytest.approx(expected)
+    assert "## Error by maneuver, pooled" in report_markdown(evaluation)
+    assert (write_outputs(evaluation, tmp_path / "out", channels, draw=False, tensorboard=False)["by_maneuver.csv"]
+            ).is_file()
 
 
 def test_the_one_step_noise_floor_is_the_mean_of_sigma_over_each_outputs_spread():

@@ -34,7 +34,7 @@ from flexid.data.sortie_file import read_sortie
 from flexid.data.windows import window_starts
 from flexid.errors import ConfigError, MissingChannelsError
 from flexid.evaluation.free_run import free_run, one_step, streaming_disagreement
-from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, skill
+from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, errors, skill
 from flexid.evaluation.predictors import Persistence
 from flexid.models.linear import LinearARX, NormalEquations
 from flexid.training.module import IdentificationModule
@@ -62,6 +62,7 @@ class HeldOutSortie:
     segments: list[tuple[int, int]]
     noise_sigma: np.ndarray  # (n_outputs,), NaN where the sortie does not say
     seen_in: str | None  # "train" or "validation" when the run saw this sortie
+    maneuvers: list[tuple[str, float, float]] = field(default_factory=list)  # (kind, start_s, stop_s)
 
 
 @dataclass
@@ -80,6 +81,7 @@ class Evaluation:
     sorties: list[HeldOutSortie]
     metrics: pd.DataFrame  # long table, METRIC_COLUMNS
     horizon: pd.DataFrame  # error against free-run horizon
+    by_maneuver: pd.DataFrame = field(default_factory=pd.DataFrame)  # MANEUVER_COLUMNS; empty: no sortie says
     traces: dict[tuple[str, str], dict[str, Any]] = field(default_factory=dict)  # (mode, sortie) -> arrays to plot
     notes: list[str] = field(default_factory=list)
 
@@ -148,6 +150,46 @@ def held_out_sortie_ids(requested, run_data: dict, data_dir: Path) -> list[str]:
     return ids
 
 
+def maneuvers_of(metadata: dict) -> list[tuple[str, float, float]]:
+    """What the sortie flew when: ``(kind, start_s, stop_s)`` from its metadata's ``maneuvers``
+    list (``{name, start_s, stop_s}`` records, seconds from the sortie's start), or the
+    simulator's copy of it; empty where the sortie says nothing."""
+    records = metadata.get("maneuvers") or (metadata.get("simulator") or {}).get("maneuvers") or []
+    return [(str(r["name"]), float(r["start_s"]), float(r["stop_s"])) for r in records]
+
+
+STEADY = "steady (no maneuver)"
+
+
+def maneuver_labels(time_s: np.ndarray, maneuvers: list[tuple[str, float, float]]) -> np.ndarray:
+    """Each sample's maneuver kind by its time, :data:`STEADY` outside every maneuver."""
+    labels = np.full(len(time_s), STEADY, dtype=object)
+    for kind, start, stop in maneuvers:  # a loop over a sortie's maneuvers, not its samples
+        labels[(time_s >= start) & (time_s < stop)] = kind
+    return labels
+
+
+MANEUVER_COLUMNS = ["mode", "predictor", "maneuver", "n", "nrmse"]
+
+
+def maneuver_errors(measured: np.ndarray, predicted: dict[str, np.ndarray], labels: np.ndarray, wrapping,
+                    mode: str) -> list[dict]:
+    """Per maneuver kind and predictor: the mean NRMSE over the outputs of the samples flown in
+    it. Each output's RMSE is over the spread of all of the mode's samples (not the maneuver's
+    own, which a steady leg all but lacks), so the kinds compare on one scale."""
+    spread = (deviations(measured, wrapping) ** 2).mean(axis=0)
+    rows = []
+    for kind in sorted(set(labels), key=lambda k: (k != STEADY, k)):
+        mine = labels == kind
+        for name, values in predicted.items():
+            error = errors(measured[mine], values[mine], wrapping)
+            with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+                nrmse = np.sqrt(np.mean(error ** 2, axis=0) / spread)
+            rows.append({"mode": mode, "predictor": name, "maneuver": kind, "n": int(mine.sum()),
+                         "nrmse": float(np.mean(nrmse))})
+    return rows
+
+
 def noise_sigma(metadata: dict, outputs) -> np.ndarray:
     """Each output's sensor noise σ from a sortie's metadata, NaN where it does not say."""
     sigma = metadata.get("noise_sigma") or {}
@@ -176,7 +218,7 @@ def _load_sortie(sortie_id: str, data_dir: Path, manifest: dict, channels: Chann
     return HeldOutSortie(sortie_id, path, np.asarray(sortie.time_s), rows.float().contiguous(),
                          sortie.frame[list(channels.outputs)].to_numpy(dtype=np.float64),
                          [tuple(s) for s in sortie.segments],
-                         noise_sigma(sortie.metadata, channels.outputs), seen_in)
+                         noise_sigma(sortie.metadata, channels.outputs), seen_in, maneuvers_of(sortie.metadata))
 
 
 def training_data(run_data: dict, data_dir: Path, module: IdentificationModule) -> SortieDataModule:
@@ -501,7 +543,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
         predictors["network"] = _lstm_network(module.model, str(cfg.lstm_state), rows,
                                               np.concatenate([s.measured for s in sorties]), one_step_starts, window,
                                               horizon, feedback, longest, notes)
-    metric_rows, horizon_rows, traces = [], [], {}
+    metric_rows, horizon_rows, maneuver_rows, traces = [], [], [], {}
     for mode in plans[0]:
         starts = np.concatenate([plan[mode][0] + offset for plan, offset in zip(plans, offsets)])
         owner = np.concatenate([np.full(len(plan[mode][0]), k) for k, plan in enumerate(plans)])
@@ -512,7 +554,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
             steps = np.concatenate([np.broadcast_to(plan[mode][1], plan[mode][0].shape) for plan in plans])
             predicted_all = {name: free_run(p, rows, starts + span - windows[name], steps, windows[name], feedback)
                              for name, p in predictors.items()}
-        pooled = {"measured": [], "predicted": {name: [] for name in predictors}}
+        pooled = {"measured": [], "labels": [], "predicted": {name: [] for name in predictors}}
         for k, sortie in enumerate(sorties):
             mine = owner == k
             local = starts[mine] - offsets[k]
@@ -535,15 +577,20 @@ def evaluate(cfg: DictConfig) -> Evaluation:
             keys = {"mode": mode, "sortie": sortie.id, "held_out": sortie.seen_in is None}
             metric_rows += score_predictions(measured, predicted, outputs, wrapping, sortie.noise_sigma, keys)
             pooled["measured"].append(measured)
+            pooled["labels"].append(maneuver_labels(time_s, sortie.maneuvers))
             for name, values in predicted.items():
                 pooled["predicted"][name].append(values)
             if mode in ("one_step", "free_run_segment"):
                 traces[mode, sortie.id] = _trace(sortie, time_s, measured, predicted)
         keys = {"mode": mode, "sortie": "all", "held_out": all(s.seen_in is None for s in sorties)}
         counts = [len(m) for m in pooled["measured"]]
-        metric_rows += score_predictions(np.concatenate(pooled["measured"]),
-                              {name: np.concatenate(v) for name, v in pooled["predicted"].items()},
-                              outputs, wrapping, _pooled_sigma(sorties, counts), keys)
+        all_measured = np.concatenate(pooled["measured"])
+        all_predicted = {name: np.concatenate(v) for name, v in pooled["predicted"].items()}
+        metric_rows += score_predictions(all_measured, all_predicted, outputs, wrapping,
+                                         _pooled_sigma(sorties, counts), keys)
+        if any(s.maneuvers for s in sorties):
+            maneuver_rows += maneuver_errors(all_measured, all_predicted, np.concatenate(pooled["labels"]), wrapping,
+                                             mode)
 
     metrics = pd.DataFrame(metric_rows)
     metrics.insert(0, "run", run_name)
@@ -558,7 +605,8 @@ def evaluate(cfg: DictConfig) -> Evaluation:
                      f"next row does better on average")
     horizon_frame = pd.DataFrame(horizon_rows)
     return Evaluation(run_dir, checkpoint, run_name, model_name, window, outputs, wrapping, fs_hz,
-                      info["config"]["channels"], sorties, metrics, horizon_frame, traces, notes)
+                      info["config"]["channels"], sorties, metrics, horizon_frame,
+                      pd.DataFrame(maneuver_rows, columns=MANEUVER_COLUMNS), traces, notes)
 
 
 def _trace(sortie: HeldOutSortie, time_s, measured, predicted) -> dict[str, Any]:

@@ -4,6 +4,8 @@
   (predictor, mode, sortie, channel); ``sortie = all`` pools the held-out sorties.
 - ``metrics.json``: the same rows under ``metrics``, with the run, checkpoint, sorties and notes.
 - ``horizon.csv``: free-run RMSE per channel (and mean NRMSE) at each step of the horizon.
+- ``by_maneuver.csv``: mean NRMSE per mode, predictor and maneuver kind (steady flight apart),
+  pooled over the held-out sorties, where their metadata say what was flown when.
 - ``report.md``: model against baselines, overall and per sortie.
 - ``figures/``: per sortie, predicted (red) against measured (blue) one-step and in free-run over
   the longest segment, and the error against free-run horizon.
@@ -85,6 +87,24 @@ def channel_table(metrics: pd.DataFrame, mode: str, sortie: str = "all", subject
     return _table(header, rows)
 
 
+def maneuver_table(by_maneuver: pd.DataFrame) -> str:
+    """Rows: maneuver kinds; columns: each predictor's mean NRMSE one-step and in the longest
+    fixed-horizon free-run."""
+    modes = list(dict.fromkeys(by_maneuver["mode"]))
+    fixed = [m for m in modes if m.startswith("free_run_") and m != "free_run_segment"]
+    shown = ["one_step"] + fixed[-1:] if "one_step" in modes else fixed[-1:]
+    predictors = list(dict.fromkeys(by_maneuver.predictor))
+    table = by_maneuver.set_index(["mode", "predictor", "maneuver"])
+    header = ["maneuver", "n"] + [f"{mode} {LABELS.get(p, p)}" for mode in shown for p in predictors]
+    rows = []
+    for kind in dict.fromkeys(by_maneuver.maneuver):
+        first = by_maneuver[by_maneuver.maneuver == kind].iloc[0]
+        n = table.n.get((shown[0], first.predictor, kind), np.nan)
+        rows.append([kind, _number(float(n), 6)] + [_number(table.nrmse.get((mode, p, kind), np.nan))
+                                                   for mode in shown for p in predictors])
+    return _table(header, rows)
+
+
 def report_markdown(evaluation: Evaluation) -> str:
     e, metrics = evaluation, evaluation.metrics
     lines = [f"# Held-out evaluation: {e.run} ({e.model}, window {e.window})", "",
@@ -106,6 +126,11 @@ def report_markdown(evaluation: Evaluation) -> str:
     lines += ["", "## Summary, pooled over the held-out sorties", "", summary_table(metrics), ""]
     for mode in _modes(metrics):
         lines += [f"## {mode}: per channel, pooled", "", channel_table(metrics, mode), ""]
+    if len(e.by_maneuver):
+        lines += ["## Error by maneuver, pooled", "",
+                  "Mean NRMSE over the outputs of the samples flown in each kind of maneuver (by the sample's "
+                  "time; each output's RMSE over the spread of all of the mode's samples, so the rows compare "
+                  "on one scale); n: the one-step samples.", "", maneuver_table(e.by_maneuver), ""]
     lines += ["## Per sortie", ""]
     for sortie in e.sorties:
         lines += [f"### {sortie.id}" + (" (LEAKED)" if sortie.seen_in else ""), "",
@@ -148,6 +173,9 @@ def write_outputs(evaluation: Evaluation, out_dir: Path, channels: ChannelSet, d
              "horizon.csv": out_dir / "horizon.csv", "report.md": out_dir / "report.md"}
     write_atomic(paths["metrics.csv"], lambda f: f.write(e.metrics.to_csv(index=False).encode()))
     write_atomic(paths["horizon.csv"], lambda f: f.write(e.horizon.to_csv(index=False).encode()))
+    if len(e.by_maneuver):
+        paths["by_maneuver.csv"] = out_dir / "by_maneuver.csv"
+        write_atomic(paths["by_maneuver.csv"], lambda f: f.write(e.by_maneuver.to_csv(index=False).encode()))
     document = {
         "run": e.run, "run_dir": str(e.run_dir), "checkpoint": str(e.checkpoint), "model": e.model,
         "window": e.window, "channel_set": channels.name, "outputs": list(e.outputs), "fs_hz": e.fs_hz,
