@@ -47,6 +47,22 @@ def test_persistence_has_exactly_zero_error_on_a_constant_signal(mode):
     assert np.array_equal(trajectories[1, :20], np.full((20, 2), 20.0)) and np.isnan(trajectories[1, 20:]).all()
 
 
+@pytest.mark.parametrize("mode", ["absolute", "increment"])
+def test_persistence_free_runs_without_a_rollout_as_the_rollout_would(mode):
+    torch.manual_seed(3)
+    norm = Normalizer(4, 3, target_mode=mode)
+    norm.target_mean[:], norm.target_std[:] = torch.tensor([0.1, 0.0, 0.0]), torch.tensor([0.5, 0.2, 0.2])
+    norm.target_source[:] = torch.tensor([1, 2, 3])  # each target's feature column
+    feedback = Feedback(norm, [1, 2, 3], [False, True])  # an output, then a heading's (sin, cos) pair
+    rows = torch.randn(120, 4)
+    rows[:, 2:] /= rows[:, 2:].norm(dim=1, keepdim=True) * 1.05  # a measured pair a little off the unit circle
+    persistence, starts, steps = Persistence(norm, [1, 2, 3]), np.array([0, 30, 70]), np.array([40, 25, 1])
+    fast = free_run(persistence, rows, starts, steps, 3, feedback)
+    rolled = rollout_module.free_run(persistence, rows, starts, steps, 3, feedback).numpy()
+    np.testing.assert_allclose(fast, rolled, atol=1e-4, equal_nan=True)
+    assert np.isnan(fast[1, 25:]).all() and np.isnan(fast[2, 1:]).all() and not np.isnan(fast[0]).any()
+
+
 def second_order_system(n: int = 600, seed: int = 0):
     """x(t+1) = 1.6 x(t) − 0.8 x(t−1) + 0.5 u(t) (poles 0.8 ± 0.4j: stable, oscillatory); the
     rows are [u, x], the target is x at the next row."""

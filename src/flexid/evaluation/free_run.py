@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from flexid.evaluation.metrics import errors
+from flexid.evaluation.predictors import Persistence
 from flexid.models.linear import LinearSkip
 from flexid.models.lstm import LSTMNet
 from flexid.training import rollout
@@ -64,7 +65,17 @@ def one_step(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, windo
 def free_run(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, steps: np.ndarray | int,
              window: int, feedback: Feedback) -> np.ndarray:
     """:func:`flexid.training.rollout.free_run` (the code a simulation-error loss trains
-    through), without gradients, in numpy: ``(len(starts), max(steps), n_outputs)``."""
+    through), without gradients, in numpy: ``(len(starts), max(steps), n_outputs)``.
+
+    Persistence needs no rollout: fed back, its state stays the first prediction's (a heading
+    pair put back on the unit circle keeps its angle), so every step is that prediction. A whole
+    10-minute segment would otherwise be a 60,000-step loop for a constant."""
+    if isinstance(predictor, Persistence):
+        steps = np.broadcast_to(np.asarray(steps, dtype=np.int64), (len(starts),))
+        first = one_step(predictor, rows, np.asarray(starts), window, feedback)
+        out = np.repeat(first[:, None, :], int(steps.max()) if len(starts) else 0, axis=1)
+        out[np.arange(out.shape[1])[None, :] >= steps[:, None]] = np.nan
+        return out
     return rollout.free_run(predictor, rows, starts, steps, window, feedback).numpy()
 
 
