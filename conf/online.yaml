@@ -8,7 +8,8 @@
 # the run's TensorBoard.
 defaults:
   # The rigid-body set by default (controls + the 13 states, 19 features): the study's learners
-  # are small, and MRAN's EKF costs grow with the square of its parameter count.
+  # are small, and the MLP's and HMLP's covariance costs grow with the square of their parameter
+  # count (MRAN's with its active units times the square of a unit's parameters).
   - channels: rigid
   - data: campaign
   - learner: mran

@@ -1,4 +1,5 @@
-# Extended MRAN: MRAN's growth and pruning, the EKF updating only the winner unit.
+# Extended MRAN: MRAN's growth and pruning (the same thresholds and cap), the EKF updating only the
+# bias and the winner unit (the nearest centre).
 defaults:
   - mran
   - _self_

@@ -5,7 +5,8 @@ import torch
 from torch.func import functional_call, jacrev
 
 from flexid.errors import ConfigError
-from flexid.online.multinet import OFFLINE, ONLINE, MultiNetwork, Selector, TanhNARX, lm_iterations, switching_count
+from flexid.online.multinet import (OFFLINE, ONLINE, MultiNetwork, Selector, TanhNARX, lm_iterations,
+                                   reference_lm_iterations, switching_count)
 
 
 def test_jacobian_matches_autograd():
@@ -173,3 +174,20 @@ def test_multinetwork_rejects_subsystems_that_do_not_cover_every_target():
 def test_an_offline_fit_too_large_for_levenberg_marquardt_is_a_setting_error():
     with pytest.raises(ConfigError, match="lower learner.offline.samples or learner.offline.hidden"):
         _multinet(offline={**OFFLINE_SETTINGS, "hidden": 1000})
+
+
+@pytest.mark.parametrize("n_in, hidden, outputs, batch, anchor, goal", [
+    (33, 4, 7, 5, 10.0, 1e-3),   # the default longitudinal online network: Woodbury, W₂'s span smaller than O
+    (4, 3, 2, 8, 0.1, 0.0),      # more hidden units than outputs: the span is all of the output space
+    (4, 3, 2, 30, 1e-3, 0.0)])   # more residuals than weights: the direct (JᵀJ + cI) solve
+def test_the_compiled_lm_takes_the_steps_of_the_numpy_reference(n_in, hidden, outputs, batch, anchor, goal):
+    rng = np.random.default_rng(30)
+    net = TanhNARX(n_in, hidden, outputs, rng)
+    net.theta += rng.normal(0, 0.3, net.n_params)
+    X, Y = rng.normal(size=(batch, n_in)), rng.normal(size=(batch, outputs))
+    twin = TanhNARX(n_in, hidden, outputs, rng)
+    twin.theta = net.theta.copy()
+    compiled = lm_iterations(net, X, Y, 20, 0.01, anchor=anchor, error_goal=goal)
+    reference = reference_lm_iterations(twin, X, Y, 20, 0.01, anchor=anchor, error_goal=goal)
+    np.testing.assert_allclose(compiled, reference, rtol=1e-9)
+    np.testing.assert_allclose(net.theta, twin.theta, rtol=0, atol=1e-9)

@@ -6,8 +6,8 @@ import copy
 import numpy as np
 import pytest
 
-from flexid.online.recursive import (EMRAN, MRAN, ConstantTraceRLS, RecursiveMLP, RecursiveRBF,
-                              online_metrics, run_online)
+from flexid.online.recursive import (EMRAN, MRAN, ConstantTraceRLS, RecursiveMLP, RecursiveRBF, gaussian,
+                                     online_metrics, run_online)
 
 
 def linear_stream(rng, n, theta, noise=0.0):
@@ -168,12 +168,19 @@ def test_emran_updates_only_the_winner_unit():
     np.testing.assert_array_equal(unit_blocks(emran)[untouched], unit_blocks(emran, P_before)[untouched])
 
 
-def test_mran_updates_every_unit():
+def test_mran_updates_every_unit_the_input_reaches():
     mran = grown(MRAN, np.random.default_rng(9))
     mran.e1 = np.inf
+    mran.active_threshold = 0.0   # the step on every unit (by default, on those with φ >= 0.01)
+    x = mran.centres[1] + 0.05
+    phi = gaussian(x, mran.centres, mran.widths)
     units_before = unit_parameters(mran)
-    mran.update(mran.centres[1] + 0.05, np.array([2.0, -2.0]))
-    assert np.all(np.any(unit_parameters(mran) != units_before, axis=1))
+    mran.update(x, np.array([2.0, -2.0]))
+    changed = np.any(unit_parameters(mran) != units_before, axis=1)
+    assert np.sum(phi > 1e-8) >= 3 and changed[phi > 1e-8].all()
+    # A unit whose activation underflows to 0 has a zero gradient: with P block-diagonal nothing
+    # couples it to the others (the full EKF would move it through its cross-covariances).
+    assert not changed[phi == 0.0].any()
 
 
 def test_run_online_records_each_prediction_before_learning():
@@ -253,3 +260,159 @@ def test_a_deep_copy_learns_exactly_like_the_original(make):
     y = np.column_stack([np.tanh(x[:, 0] + x[:, 1]), x[:, 2] * x[:, 0]])
     original, copied = make(), copy.deepcopy(make())
     np.testing.assert_array_equal(run_online(copied, x, y).predictions, run_online(original, x, y).predictions)
+
+
+# ---- the update rules against their textbook forms; bounded growth; learning a known system ----
+
+def reference_ekf_step(w, P, a, error, r, q):
+    """The textbook EKF on the whole parameter vector: K = Pa (R + aᵀPa)⁻¹, w + Ke, P - KaᵀP + qI."""
+    gain = P @ a @ np.linalg.inv(r * np.eye(a.shape[1]) + a.T @ P @ a)
+    return w + gain @ error, P - gain @ a.T @ P + q * np.eye(len(P))
+
+
+def ekf_inputs(network, x):
+    offsets = x - network.centres
+    squared_distances = np.sum(offsets**2, axis=1)
+    return np.exp(-squared_distances / network.widths**2), offsets, squared_distances
+
+
+def block_rows(network, units):
+    """w's rows of the bias and of ``units``."""
+    return np.concatenate([np.arange(network.n_outputs), network.n_outputs + (
+        np.asarray(units)[:, None] * network.unit_size + np.arange(network.unit_size)).ravel()])
+
+
+def block_diag_mask(network):
+    """Where P's block-diagonal part (bias, then unit by unit) lies, (len(w), len(w))."""
+    group = np.concatenate([np.zeros(network.n_outputs, int),
+                            1 + np.repeat(np.arange(network.n_hidden), network.unit_size)])
+    return group[:, None] == group[None, :]
+
+
+def test_block_diagonal_mran_step_equals_the_full_ekf_when_the_cross_covariances_are_zero():
+    # Every unit updated (active_threshold 0), no growth or pruning this step: the block update
+    # must give the full EKF's parameters and its diagonal blocks of P, and only drop the cross
+    # terms the full step creates.
+    mran = MRAN(2, 2, active_threshold=0.0, prune_window=10**6)
+    for centre in [(0.0, 0.0), (3.0, 0.0), (0.0, 3.0), (1.5, 1.5)]:
+        run_online(mran, *region_stream(np.random.default_rng(20), centre, 30))
+    assert mran.n_hidden >= 3
+    mran.e1 = np.inf
+    x, y = np.array([1.2, 1.4]), np.array([2.0, -1.0])
+    phi, offsets, squared_distances = ekf_inputs(mran, x)
+    a = mran._gradient(np.arange(mran.n_hidden), phi, offsets, squared_distances)
+    w_full, P_full = reference_ekf_step(mran.w.copy(), mran.P, a, y - mran.predict(x), mran.r, mran.q)
+    mran.update(x, y)
+    np.testing.assert_allclose(mran.w, w_full, rtol=0, atol=1e-12)
+    blocks = block_diag_mask(mran)
+    np.testing.assert_allclose(mran.P[blocks], P_full[blocks], rtol=0, atol=1e-12)
+    assert np.abs(P_full[~blocks]).max() > 1e-4   # what the decoupled EKF leaves out is not nothing
+
+
+def test_emran_step_equals_the_full_ekf_on_the_bias_and_the_winner():
+    emran = grown(EMRAN, np.random.default_rng(21))
+    emran.e1, emran.prune_window = np.inf, 10**6
+    x, y = emran.centres[2] + 0.1, np.array([1.0, 0.5])
+    phi, offsets, squared_distances = ekf_inputs(emran, x)
+    winner = int(np.argmin(squared_distances))
+    rows = block_rows(emran, [winner])
+    a = emran._gradient(np.array([winner]), phi, offsets, squared_distances)
+    w_full, P_full = reference_ekf_step(emran.w[rows].copy(), emran.P[np.ix_(rows, rows)], a,
+                                        y - emran.predict(x), emran.r, emran.q)
+    emran.update(x, y)
+    np.testing.assert_allclose(emran.w[rows], w_full, rtol=0, atol=1e-12)
+    n = emran.n_outputs
+    np.testing.assert_allclose(emran.P[np.ix_(rows[:n], rows[:n])], P_full[:n, :n], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(emran.P[np.ix_(rows[n:], rows[n:])], P_full[n:, n:], rtol=0, atol=1e-12)
+
+
+def test_localised_mran_leaves_an_inactive_unit_alone_but_owes_it_q_every_step():
+    mran = MRAN(2, 2, active_threshold=0.01, prune_window=10**6)
+    run_online(mran, *region_stream(np.random.default_rng(22), (0.0, 0.0), 60))
+    mran._add_unit(weight=np.array([1.0, 1.0]), centre=np.array([9.0, 9.0]), width=1.0)   # far away
+    far = mran.n_hidden - 1
+    mran.e1 = np.inf
+    before, P_before = unit_parameters(mran)[far].copy(), unit_blocks(mran)[far, far].copy()
+    inputs, targets = region_stream(np.random.default_rng(23), (0.0, 0.0), 25)
+    run_online(mran, inputs, targets)                          # φ_far ~ exp(-160): inactive throughout
+    np.testing.assert_array_equal(unit_parameters(mran)[far], before)
+    np.testing.assert_allclose(unit_blocks(mran)[far, far], P_before + 25 * mran.q * np.eye(mran.unit_size),
+                               rtol=0, atol=1e-12)
+    # Once active, its step starts from that owed covariance: the full EKF on the same P agrees.
+    x, y = np.array([8.6, 9.2]), np.array([0.3, -0.2])
+    phi, offsets, squared_distances = ekf_inputs(mran, x)
+    active = np.flatnonzero(phi >= mran.active_threshold)
+    assert far in active
+    rows = block_rows(mran, active)
+    a = mran._gradient(active, phi, offsets, squared_distances)
+    w_full, _ = reference_ekf_step(mran.w[rows].copy(), mran.P[np.ix_(rows, rows)], a, y - mran.predict(x),
+                                   mran.r, mran.q)
+    mran.update(x, y)
+    np.testing.assert_allclose(mran.w[rows], w_full, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("network_class", [MRAN, EMRAN])
+def test_the_unit_count_never_passes_max_units(network_class):
+    # Novel inputs with large errors all the time: growth is limited by the cap alone, after
+    # which the sample goes to the EKF.
+    rng = np.random.default_rng(24)
+    network = network_class(3, 2, max_units=6)
+    run = run_online(network, rng.uniform(-20, 20, size=(300, 3)), rng.normal(0, 5, size=(300, 2)))
+    assert run.n_hidden.max() == 6
+    assert network.ekf_steps > 0 and len(network.w) == network.n_outputs + network.n_hidden * network.unit_size
+
+
+RBF_CENTRES = np.array([[-1.0, -0.5], [0.8, 0.6], [0.0, 1.2]])
+RBF_WIDTHS = np.array([0.9, 0.7, 1.1])
+RBF_WEIGHTS = np.array([[1.0, -0.5], [-0.8, 0.9], [0.6, 0.4]])
+
+
+def rbf_system(X):
+    """A known Gaussian RBF network: bias 0.2, three units, two outputs (target spread 0.29 RMS)."""
+    return 0.2 + np.exp(-np.sum((X[:, None, :] - RBF_CENTRES) ** 2, axis=-1) / RBF_WIDTHS**2) @ RBF_WEIGHTS
+
+
+@pytest.mark.parametrize("network_class", [MRAN, EMRAN])
+def test_mran_learns_a_known_rbf_system(network_class):
+    # Thresholds for this system's scale (targets 0.29 RMS about their mean, noise 0.01): after
+    # 4000 noisy samples the network reproduces the noise-free map on fresh inputs to 0.02 RMS,
+    # 7 % of the spread, with a handful of units.
+    rng = np.random.default_rng(25)
+    inputs = rng.uniform(-2, 2, size=(4000, 2))
+    network = network_class(2, 2, e1=0.05, e2=0.03)
+    run = run_online(network, inputs, rbf_system(inputs) + 0.01 * rng.normal(size=(4000, 2)))
+    fresh = rng.uniform(-2, 2, size=(2000, 2))
+    error = np.array([network.predict(x) for x in fresh]) - rbf_system(fresh)
+    assert np.sqrt(np.mean(error**2)) < 0.02
+    assert 3 <= run.n_hidden[-1] <= network.max_units
+
+
+def reference_rpe_update(mlp, x, y):
+    """The recursive prediction error step as written in the module docstring, with the dense ψ."""
+    h, y_hat = mlp._forward(x)
+    psi = mlp._gradient(x, h)
+    P_psi = mlp.P @ psi
+    gain = np.linalg.solve(psi.T @ P_psi + mlp.forgetting * np.eye(len(y)), P_psi.T).T
+    mlp.theta += gain @ (y - y_hat)
+    P = (mlp.P - gain @ P_psi.T) / mlp.forgetting
+    mlp.P = 0.5 * (P + P.T) * (mlp.trace / np.trace(P))
+    return y_hat
+
+
+@pytest.mark.parametrize("hybrid", [False, True])
+def test_recursive_mlp_update_equals_the_textbook_rpe_step(hybrid):
+    inputs, targets = nonlinear_static_stream(np.random.default_rng(26), 300)
+    mlp = RecursiveMLP(2, 5, 2, hybrid=hybrid, forgetting=0.99, seed=27)
+    twin = copy.deepcopy(mlp)
+    for x, y in zip(inputs, targets):
+        np.testing.assert_allclose(mlp.update(x, y), reference_rpe_update(twin, x, y), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(mlp.theta, twin.theta, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(mlp.P, twin.P, rtol=0, atol=1e-10)
+    assert np.trace(mlp.P) == pytest.approx(mlp.trace)
+
+
+def test_run_online_records_wall_and_cpu_time():
+    inputs, targets = nonlinear_static_stream(np.random.default_rng(28), 20)
+    run = run_online(ConstantTraceRLS(2, 2), inputs, targets)
+    assert run.step_cpu_seconds.shape == run.step_seconds.shape == (20,)
+    assert np.all(run.step_cpu_seconds >= 0)

@@ -43,6 +43,7 @@ def test_rls_replay_scores_every_held_out_sample_beside_the_baselines(campaign, 
     assert counts["te1"] == te1["n"] - len(te1["drop"]) - 2 and counts["te2"] == TINY_LAYOUT["te2"]["n"] - 1
     assert counts["all"] == counts["te1"] + counts["te2"]
     assert summary["steps"] == counts["all"] and summary["median_ms"] > 0
+    assert 0 < summary["cpu_median_ms"] <= summary["cpu_max_ms"]   # CPU time per step beside the wall time
     assert all(t.n_hidden.max() == 0 for t in traces)  # RLS has no hidden units
     assert set(summary["pct_rmse"]) == {"rls", "persistence", "linear_arx"}
 

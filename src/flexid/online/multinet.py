@@ -43,8 +43,13 @@ and our subsystems have 6-7 outputs and 11-13 regressor channels (the study's 2 
 
 The LM step (JᵀJ + cI)⁻¹g is solved through the Woodbury identity when the batch has fewer
 residuals than the network has weights (35 against ~170 for the longitudinal network), and a
-retraining stops once the batch MSE is under the retraining threshold: both keep a step near
-the 10 ms sample period.
+retraining stops once the batch MSE is under the retraining threshold. A retraining is up to 20
+iterations and about twice as many trial steps, each a few dozen operations on arrays of a few
+dozen numbers, so it runs as one numba-compiled kernel (numpy's per-call overhead alone came to
+several milliseconds a sample): the Jacobian products and the Gram matrix JJᵀ come from the
+network's structure without forming J, and JJᵀ + cI splits along the span of the output weights
+into an (N·H)² and an N² Cholesky instead of one (N·O)² (:func:`_gram_parts`). The kernel takes
+the steps of the numpy loop it replaced (``reference_lm_iterations``; a test compares them).
 """
 from __future__ import annotations
 
@@ -54,6 +59,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from numba import njit
 from torch import nn
 
 from flexid.errors import ConfigError
@@ -142,9 +148,12 @@ def _damped_solve(J: np.ndarray, gradient: np.ndarray, damping: float, JJt: np.n
     return np.linalg.solve(J.T @ J + damping * np.eye(J.shape[1]), gradient)
 
 
+MU_INCREASE, MU_DECREASE, MU_MAX = 10.0, 0.1, 1e10   # LM damping: ×10 on a rejected step, ×0.1 on an accepted one
+
+
 def lm_iterations(net: TanhNARX, X: np.ndarray, Y: np.ndarray, iterations: int, mu: float, anchor: float = 0.0,
-                  error_goal: float = 0.0, mu_increase: float = 10.0, mu_decrease: float = 0.1,
-                  mu_max: float = 1e10) -> tuple[float, float]:
+                  error_goal: float = 0.0, mu_increase: float = MU_INCREASE, mu_decrease: float = MU_DECREASE,
+                  mu_max: float = MU_MAX) -> tuple[float, float]:
     """Up to ``iterations`` accepted Levenberg–Marquardt steps on (X, Y), in place, stopping once
     the batch MSE is at most ``error_goal``; returns the batch MSE after them and the damping μ to
     start the next call from (kept between batches, with the weights).
@@ -152,7 +161,25 @@ def lm_iterations(net: TanhNARX, X: np.ndarray, Y: np.ndarray, iterations: int, 
     ``anchor`` λ > 0 minimises ‖e‖² + λ‖θ − θ₀‖², θ₀ the weights on entry: a prior that the
     weights learnt so far are right, so a handful of nearly identical samples (5 samples span
     50 ms at 100 Hz) cannot drag them far. The step is (JᵀJ + (λ + μ)I) δ = Jᵀe + λ(θ − θ₀).
+
+    The work runs in one compiled kernel (:func:`_lm_kernel`): a retraining is ~20 iterations of
+    a few dozen tiny array operations each, and numpy's per-call overhead alone would cost
+    milliseconds per sample. ``reference_lm_iterations`` is the same loop in numpy.
     """
+    n_in, n_hidden, n_out = net.shape
+    theta, _, mse, mu = _lm_kernel(net.theta.astype(np.float64), n_in, n_hidden, n_out,
+                                   np.ascontiguousarray(X, dtype=np.float64), np.ascontiguousarray(Y, dtype=np.float64),
+                                   int(iterations), float(mu), float(anchor), float(error_goal), float(mu_increase),
+                                   float(mu_decrease), float(mu_max))
+    net.theta = theta
+    return mse, mu
+
+
+def reference_lm_iterations(net: TanhNARX, X: np.ndarray, Y: np.ndarray, iterations: int, mu: float,
+                            anchor: float = 0.0, error_goal: float = 0.0, mu_increase: float = MU_INCREASE,
+                            mu_decrease: float = MU_DECREASE, mu_max: float = MU_MAX) -> tuple[float, float]:
+    """:func:`lm_iterations` in plain numpy, with the explicit Jacobian: the definition the kernel is
+    tested against."""
     theta0 = net.theta.copy()
 
     def cost(error, theta):
@@ -187,6 +214,312 @@ def lm_iterations(net: TanhNARX, X: np.ndarray, Y: np.ndarray, iterations: int, 
     return float(error @ error) / len(error), mu
 
 
+# Reassociation and fused multiply-adds let the compiler vectorise the dot products; no flag that
+# assumes away NaN or infinity, on which the positive-definiteness test relies.
+FAST_MATH = {"reassoc", "contract"}
+
+# The compiled LM of the online network. θ is TanhNARX's flat [W₁ (H × n_in), b₁, W₂ (O × H), b₂];
+# residuals are sample-major, r = (n, o). With s = 1 − hidden², the Jacobian's row (n, o) is
+# [W₂[o,h] s[n,h] X[n,i] ; W₂[o,h] s[n,h] ; δ(o,o') hidden[n,h] ; δ(o,o')], so Jᵀv, Jg and
+# JJᵀ[(n,o),(m,p)] = Σ_h W₂[o,h] W₂[p,h] s[n,h] s[m,h] (X_n·X_m + 1) + δ(o,p) (hidden_n·hidden_m + 1)
+# are formed without J: the Gram matrix costs (N·O)²·H instead of (N·O)²·n_params, and
+# :func:`_gram_parts` splits it further along the output weights' span.
+
+@njit(cache=True, fastmath=FAST_MATH)
+def _narx_forward(theta, n_in, n_hidden, n_out, X):
+    N = X.shape[0]
+    w2, b2 = n_hidden * n_in + n_hidden, n_hidden * n_in + n_hidden + n_out * n_hidden
+    hidden = np.empty((N, n_hidden))
+    prediction = np.empty((N, n_out))
+    for n in range(N):
+        for h in range(n_hidden):
+            a = theta[n_hidden * n_in + h]
+            for i in range(n_in):
+                a += theta[h * n_in + i] * X[n, i]
+            hidden[n, h] = np.tanh(a)
+        for o in range(n_out):
+            a = theta[b2 + o]
+            for h in range(n_hidden):
+                a += theta[w2 + o * n_hidden + h] * hidden[n, h]
+            prediction[n, o] = a
+    return prediction, hidden
+
+
+@njit(cache=True, fastmath=FAST_MATH)
+def _jacobian_transpose_times(theta, n_in, n_hidden, n_out, X, hidden, v):
+    """Jᵀv for v (N, O) -> (n_params,)."""
+    N = X.shape[0]
+    w2 = n_hidden * n_in + n_hidden
+    b2 = w2 + n_out * n_hidden
+    out = np.zeros(b2 + n_out)
+    for n in range(N):
+        for h in range(n_hidden):
+            back = 0.0
+            for o in range(n_out):
+                back += v[n, o] * theta[w2 + o * n_hidden + h]
+            back *= 1.0 - hidden[n, h] ** 2
+            for i in range(n_in):
+                out[h * n_in + i] += back * X[n, i]
+            out[n_hidden * n_in + h] += back
+        for o in range(n_out):
+            for h in range(n_hidden):
+                out[w2 + o * n_hidden + h] += v[n, o] * hidden[n, h]
+            out[b2 + o] += v[n, o]
+    return out
+
+
+@njit(cache=True, fastmath=FAST_MATH)
+def _jacobian_times(theta, n_in, n_hidden, n_out, X, hidden, g):
+    """Jg for g (n_params,) -> (N · O,), sample-major."""
+    N = X.shape[0]
+    w2 = n_hidden * n_in + n_hidden
+    b2 = w2 + n_out * n_hidden
+    out = np.empty(N * n_out)
+    through = np.empty(n_hidden)
+    for n in range(N):
+        for h in range(n_hidden):
+            a = g[n_hidden * n_in + h]
+            for i in range(n_in):
+                a += g[h * n_in + i] * X[n, i]
+            through[h] = a * (1.0 - hidden[n, h] ** 2)
+        for o in range(n_out):
+            a = g[b2 + o]
+            for h in range(n_hidden):
+                a += theta[w2 + o * n_hidden + h] * through[h] + g[w2 + o * n_hidden + h] * hidden[n, h]
+            out[n * n_out + o] = a
+    return out
+
+
+@njit(cache=True, fastmath=FAST_MATH)
+def _explicit_jacobian(theta, n_in, n_hidden, n_out, X, hidden):
+    N = X.shape[0]
+    w2 = n_hidden * n_in + n_hidden
+    b2 = w2 + n_out * n_hidden
+    J = np.zeros((N * n_out, b2 + n_out))
+    for n in range(N):
+        for o in range(n_out):
+            r = n * n_out + o
+            for h in range(n_hidden):
+                back = theta[w2 + o * n_hidden + h] * (1.0 - hidden[n, h] ** 2)
+                for i in range(n_in):
+                    J[r, h * n_in + i] = back * X[n, i]
+                J[r, n_hidden * n_in + h] = back
+                J[r, w2 + o * n_hidden + h] = hidden[n, h]
+            J[r, b2 + o] = 1.0
+    return J
+
+
+@njit(cache=True, fastmath=FAST_MATH)
+def _cholesky(A):
+    """The lower Cholesky factor of a symmetric A; ok False where A is not positive definite."""
+    n = A.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return L, False
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            a = A[i, j]
+            for k in range(j):
+                a -= L[i, k] * L[j, k]
+            L[i, j] = a / L[j, j]
+    return L, True
+
+
+@njit(cache=True, fastmath=FAST_MATH)
+def _cholesky_apply(L, b):
+    """A⁻¹b from A's lower Cholesky factor L."""
+    n = L.shape[0]
+    z = np.empty(n)
+    for i in range(n):
+        a = b[i]
+        for k in range(i):
+            a -= L[i, k] * z[k]
+        z[i] = a / L[i, i]
+    x = np.empty(n)
+    for i in range(n - 1, -1, -1):
+        a = z[i]
+        for k in range(i + 1, n):
+            a -= L[k, i] * x[k]
+        x[i] = a / L[i, i]
+    return x
+
+
+@njit(cache=True, fastmath=FAST_MATH)
+def _cholesky_solve(A, b):
+    """x = A⁻¹b for a symmetric A by Cholesky; ok False where A is not positive definite."""
+    L, ok = _cholesky(A)
+    if not ok:
+        return b, False
+    return _cholesky_apply(L, b), True
+
+
+@njit(cache=True, fastmath=FAST_MATH)
+def _span_basis(W):
+    """Q (rows × k) with orthonormal columns spanning W's columns, and R = QᵀW (k × columns), so
+    W = QR; modified Gram–Schmidt, a column already in the span of the earlier ones adding none."""
+    rows, columns = W.shape
+    Q = np.zeros((rows, min(rows, columns)))
+    scale = 0.0
+    for i in range(rows):
+        for j in range(columns):
+            scale = max(scale, abs(W[i, j]))
+    k = 0
+    for j in range(columns):
+        v = W[:, j].copy()
+        for a in range(k):
+            d = 0.0
+            for i in range(rows):
+                d += Q[i, a] * v[i]
+            for i in range(rows):
+                v[i] -= d * Q[i, a]
+        norm = np.sqrt(np.sum(v * v))
+        if k < Q.shape[1] and norm > 1e-10 * scale:
+            for i in range(rows):
+                Q[i, k] = v[i] / norm
+            k += 1
+    Q = Q[:, :k].copy()
+    return Q, Q.T @ W
+
+
+@njit(cache=True, fastmath=FAST_MATH)
+def _gram_parts(theta, n_in, n_hidden, n_out, hidden, gram):
+    """JJᵀ split by the output weights' span. With W₂ = Q₁R (Q₁ (O × k) orthonormal, k ≤ min(O, H))
+    and P⊥ = I − Q₁Q₁ᵀ,
+        JJᵀ + cI = (I_N ⊗ Q₁)(K + (Hh + cI) ⊗ I_k)(I_N ⊗ Q₁)ᵀ + (Hh + cI) ⊗ P⊥,
+    K[(n,a),(m,b)] = G[n,m] Σ_h s[n,h] R[a,h] s[m,h] R[b,h], Hh = hidden hiddenᵀ + 1, G = XXᵀ + 1:
+    the two terms act on orthogonal subspaces, so a damped solve takes an (N·k)² and an N²
+    Cholesky instead of an (N·O)² one. Returns Q₁, K + Hh ⊗ I_k and Hh."""
+    N = hidden.shape[0]
+    w2 = n_hidden * n_in + n_hidden
+    W2 = theta[w2:w2 + n_out * n_hidden].copy().reshape(n_out, n_hidden)
+    Q1, Rw = _span_basis(W2)
+    k = Q1.shape[1]
+    s = 1.0 - hidden * hidden
+    Hh = np.ones((N, N))
+    for n in range(N):
+        for m in range(N):
+            for h in range(n_hidden):
+                Hh[n, m] += hidden[n, h] * hidden[m, h]
+    Z = np.empty((N, k, n_hidden))              # s[n,h] R[a,h]
+    for n in range(N):
+        for a in range(k):
+            for h in range(n_hidden):
+                Z[n, a, h] = s[n, h] * Rw[a, h]
+    base = np.empty((N * k, N * k))
+    for n in range(N):
+        for m in range(N):
+            for a in range(k):
+                for b in range(k):
+                    v = 0.0
+                    for h in range(n_hidden):
+                        v += Z[n, a, h] * Z[m, b, h]
+                    v *= gram[n, m]
+                    if a == b:
+                        v += Hh[n, m]
+                    base[n * k + a, m * k + b] = v
+    return Q1, base, Hh
+
+
+@njit(cache=True, fastmath=FAST_MATH)
+def _damped_gram_solve(Q1, base, Hh, b, damping):
+    """(JJᵀ + cI)⁻¹b for b (N, O), sample-major, from :func:`_gram_parts`; ok False on a failed
+    factorisation."""
+    N, n_out = b.shape
+    k = Q1.shape[1]
+    b1 = b @ Q1                                  # (N, k): b's part in the span, in Q₁'s basis
+    rest = b - b1 @ Q1.T                         # (N, O): the part outside it
+    A = base.copy()
+    for r in range(N * k):
+        A[r, r] += damping
+    L, ok = _cholesky(A)
+    if not ok:
+        return b, False
+    x1 = _cholesky_apply(L, b1.copy().reshape(N * k)).reshape(N, k)
+    M = Hh.copy()
+    for n in range(N):
+        M[n, n] += damping
+    Lm, ok = _cholesky(M)
+    if not ok:
+        return b, False
+    x = x1 @ Q1.T
+    column = np.empty(N)
+    for o in range(n_out):
+        for n in range(N):
+            column[n] = rest[n, o]
+        solved = _cholesky_apply(Lm, column)
+        for n in range(N):
+            x[n, o] += solved[n]
+    return x, True
+
+
+@njit(cache=True, fastmath=FAST_MATH)
+def _lm_kernel(theta, n_in, n_hidden, n_out, X, Y, iterations, mu, anchor, error_goal, mu_increase,
+               mu_decrease, mu_max):
+    """:func:`lm_iterations` on a flat θ; returns (θ, batch MSE before, batch MSE after, μ)."""
+    N = X.shape[0]
+    R, n_params = N * n_out, theta.shape[0]
+    theta0 = theta.copy()
+    prediction, hidden = _narx_forward(theta, n_in, n_hidden, n_out, X)
+    error = prediction - Y
+    sse = np.sum(error * error)
+    start = sse / R
+    current = sse
+    gram = np.ones((N, N))                     # X_n·X_m + 1, fixed over the iterations
+    for n in range(N):
+        for m in range(N):
+            for i in range(n_in):
+                gram[n, m] += X[n, i] * X[m, i]
+    woodbury = R < n_params
+    for _ in range(iterations):
+        if sse / R <= error_goal:
+            break
+        gradient = _jacobian_transpose_times(theta, n_in, n_hidden, n_out, X, hidden, error)
+        gradient += anchor * (theta - theta0)
+        if woodbury:
+            Q1, base, Hh = _gram_parts(theta, n_in, n_hidden, n_out, hidden, gram)
+            J_gradient = _jacobian_times(theta, n_in, n_hidden, n_out, X, hidden, gradient).reshape(N, n_out)
+        else:
+            J = _explicit_jacobian(theta, n_in, n_hidden, n_out, X, hidden)
+            JtJ = J.T @ J
+        while True:
+            damping = mu + anchor
+            if woodbury:
+                v, ok = _damped_gram_solve(Q1, base, Hh, J_gradient, damping)
+                if ok:
+                    step = (gradient - _jacobian_transpose_times(theta, n_in, n_hidden, n_out, X, hidden, v)) / damping
+            else:
+                A = JtJ.copy()
+                for r in range(n_params):
+                    A[r, r] += damping
+                step, ok = _cholesky_solve(A, gradient)
+            if ok:
+                trial = theta - step
+                trial_prediction, trial_hidden = _narx_forward(trial, n_in, n_hidden, n_out, X)
+                trial_error = trial_prediction - Y
+                trial_sse = np.sum(trial_error * trial_error)
+                moved = trial - theta0
+                trial_cost = trial_sse + anchor * np.sum(moved * moved)
+                if trial_cost < current:
+                    theta, hidden, error, sse, current = trial, trial_hidden, trial_error, trial_sse, trial_cost
+                    mu = max(mu * mu_decrease, 1e-12)
+                    break
+            mu *= mu_increase
+            if mu > mu_max:  # no step lowers the cost: a (local) minimum for this batch
+                return theta, start, sse / R, mu_max / mu_increase
+    return theta, start, sse / R, mu
+
+
+def _warm_up() -> None:
+    """Compile the kernels (or load them from numba's cache) now, not inside the first sample."""
+    theta = np.zeros(2 * 1 + 2 + 1 * 2 + 1)
+    _lm_kernel(theta, 1, 2, 1, np.zeros((2, 1)), np.ones((2, 1)), 1, 0.01, 1.0, 0.0, 10.0, 0.1, 1e10)
+    _narx_forward(theta, 1, 2, 1, np.zeros((1, 1)))
+
+
 class Selector:
     """The dynamic selection between the online and offline networks, per selection group (an
     output channel's target columns, or a subsystem's).
@@ -205,6 +538,8 @@ class Selector:
         self.group_of_column = np.asarray(group_of_column, dtype=np.int64)
         self.n_groups = int(self.group_of_column.max()) + 1
         self._columns_per_group = np.bincount(self.group_of_column, minlength=self.n_groups)
+        # squared errors (2, targets) @ this -> the mean over each group's columns, (2, groups)
+        self._group_mean = (np.eye(self.n_groups)[self.group_of_column] / self._columns_per_group)
         self.w1, self.w2 = float(w1), float(w2)
         self._last = np.zeros((2, self.n_groups))
         self._history: deque = deque(maxlen=mse_window)
@@ -223,8 +558,7 @@ class Selector:
 
     def observe(self, predictions: np.ndarray, target: np.ndarray) -> None:
         squared = (np.asarray(predictions) - target) ** 2
-        per_group = np.stack([np.bincount(self.group_of_column, weights=row, minlength=self.n_groups)
-                              for row in squared]) / self._columns_per_group
+        per_group = squared @ self._group_mean
         if len(self._history) == self._history.maxlen:
             self._sum -= self._history[0]
         self._history.append(per_group)
@@ -318,9 +652,16 @@ class MultiNetwork:
         self.selector = Selector(group_of_column, int(selection["mse_window"]), float(selection["w1"]),
                                  float(selection["w2"]))
         self.n_targets = len(target_names)
-        # The last batch · spacing samples; every spacing-th of them, newest first, form the batch.
-        self._recent: dict[str, deque] = {s.name: deque(maxlen=(self.batch - 1) * self.spacing + 1)
-                                          for s in self.subsystems}
+        # The last (batch - 1) · spacing + 1 samples, a ring per subsystem; every spacing-th of them,
+        # newest first, form the batch.
+        self._ring = (self.batch - 1) * self.spacing + 1
+        self._recent = {s.name: (np.zeros((self._ring, s.online.shape[0])),
+                                 np.zeros((self._ring, len(s.target_columns)))) for s in self.subsystems}
+        # index arrays, not lists: numpy converts a list index on every use
+        self._columns = {s.name: (np.asarray(s.feature_columns), np.asarray(s.target_columns)) for s in self.subsystems}
+        self._samples = 0
+        self._picks = np.arange(self.batch) * self.spacing   # how far back each batch sample lies
+        _warm_up()
         self._records: dict[str, list] = {k: [] for k in ("online", "offline", "criterion1", "criterion2",
                                                            "selection1", "selection2", "retrained")}
 
@@ -353,7 +694,7 @@ class MultiNetwork:
         return window[-1, source] * scale + offset
 
     def _regressor(self, window: np.ndarray, subsystem: Subsystem, lags: int) -> np.ndarray:
-        return window[-lags:, subsystem.feature_columns].ravel()
+        return window[-lags:, self._columns[subsystem.name][0]].ravel()
 
     def predict(self, window: np.ndarray) -> np.ndarray:
         return self.selector.combine(self._predict_both(window), self.selector.choose()[0])
@@ -362,10 +703,14 @@ class MultiNetwork:
         both = np.empty((2, self.n_targets))
         current = self._current(window) if self.online_increment else None
         for s in self.subsystems:
-            both[ONLINE, s.target_columns] = s.online.forward(self._regressor(window, s, self.online_lags)[None])[0][0]
-            if current is not None:
-                both[ONLINE, s.target_columns] += current[s.target_columns]
-            both[OFFLINE, s.target_columns] = s.offline.forward(self._regressor(window, s, self.offline_lags)[None])[0][0]
+            # the compiled forward pass: one row, without numpy's per-call overhead
+            columns = self._columns[s.name][1]
+            online, _ = _narx_forward(s.online.theta, *s.online.shape,
+                                      self._regressor(window, s, self.online_lags)[None])
+            both[ONLINE, columns] = online[0] if current is None else online[0] + current[columns]
+            offline, _ = _narx_forward(s.offline.theta, *s.offline.shape,
+                                       self._regressor(window, s, self.offline_lags)[None])
+            both[OFFLINE, columns] = offline[0]
         return both
 
     def update(self, window: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -377,17 +722,22 @@ class MultiNetwork:
         self.selector.observe(both, target)  # the target is now measured: the errors the next choice sees
         retrained = []
         online_target = target - self._current(window) if self.online_increment else target
+        slot = self._samples % self._ring
+        self._samples += 1
+        held = min(self._samples, self._ring)
+        slots = (slot - self._picks[self._picks < held]) % self._ring
         for s in self.subsystems:
-            recent = self._recent[s.name]
-            recent.append((self._regressor(window, s, self.online_lags), online_target[s.target_columns]))
-            picked = list(recent)[::-self.spacing]
-            X = np.stack([r for r, _ in picked])
-            Y = np.stack([y for _, y in picked])
-            prediction, _ = s.online.forward(X)
-            retrain = float(np.mean((prediction - Y) ** 2)) > self.threshold
+            recent_x, recent_y = self._recent[s.name]
+            recent_x[slot] = self._regressor(window, s, self.online_lags)
+            recent_y[slot] = online_target[self._columns[s.name][1]]
+            X, Y = recent_x[slots], recent_y[slots]
+            # Retrain only while the batch MSE exceeds the threshold: the kernel's stopping test, so
+            # one call both checks (the MSE it starts from) and retrains.
+            theta, start, _, mu = _lm_kernel(s.online.theta, *s.online.shape, X, Y, self.iterations, s.mu,
+                                             self.anchor, self.threshold, MU_INCREASE, MU_DECREASE, MU_MAX)
+            retrain = start > self.threshold
             if retrain:
-                _, s.mu = lm_iterations(s.online, X, Y, self.iterations, s.mu, anchor=self.anchor,
-                                        error_goal=self.threshold)
+                s.online.theta, s.mu = theta, mu
             retrained.append(retrain)
         for key, value in (("online", both[ONLINE]), ("offline", both[OFFLINE]), ("criterion1", criterion1),
                            ("criterion2", criterion2), ("selection1", selection1), ("selection2", selection2),

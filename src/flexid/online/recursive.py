@@ -31,23 +31,57 @@ Algorithms, with e = y - y_hat and λ the forgetting factor:
   2 α_k φ_k ‖x - μ_k‖² / σ_k³):  K = Pa (R + aᵀPa)⁻¹;  w ← w + K e;  P ← (I - K aᵀ) P + qI.
   Pruning: o_k = α_k φ_k; r_kj = |o_kj| / max_i |o_ij|; a unit with r_kj < δ for every output j
   during S_w consecutive samples is removed with its rows and columns of P (for one output,
-  r_k = ‖o_k‖ / max_i ‖o_i‖). Arguments: e1, e2 = E1, E2; e3_max, e3_min, decay = ε_max, ε_min,
-  γ; window = M; kappa = κ; delta = δ; prune_window = S_w; p0, q, r = p₀, q, R = rI.
+  r_k = ‖o_k‖ / max_i ‖o_i‖). Arguments: e1, e2, e3_max, e3_min (per channel, see below), decay
+  = γ; window = M; kappa = κ; delta = δ; prune_window = S_w; p0, q, r = p₀, q, R = rI.
 - ``EMRAN`` (Li, Sundararajan & Saratchandran 2000, IEE Proc. Control Theory Appl. 147(4)):
   the same growth and pruning, but the EKF updates only the bias and the winner unit (nearest
-  centre), using their blocks of P, so the matrix work of a step does not grow with the unit
-  count (distances and the pruning test stay O(K · n_inputs)). P is kept block-diagonal, bias
-  and unit by unit, as in a decoupled EKF (Puskorius & Feldkamp 1991): the cross terms of a
-  full P would go stale whenever another unit wins, and P would soon be indefinite.
+  centre), so the matrix work of a step does not grow with the unit count (distances and the
+  pruning test stay O(K · n_inputs)). P is kept block-diagonal, bias and unit by unit, as in a
+  decoupled EKF (Puskorius & Feldkamp 1991): the cross terms of a full P would go stale whenever
+  another unit wins, and P would soon be indefinite.
+
+Where MRAN departs from the paper, and why. The paper's EKF carries the full covariance of all
+K·(n_outputs + n_inputs + 1) parameters; on the default 19 → 14 stream a unit has 34, so a step
+cost O((34 K)² · 14), and with growth tests that passed on most samples (below) the units
+grew without bound: 167 within the first 10 s of eolo-sim-08, a step then taking 0.1–0.2 s on
+average and seconds at worst against the 10 ms sample period. Here:
+
+- *decoupled EKF*: P is block-diagonal, one block for the bias and one per unit, as EMRAN's;
+  the innovation S = R + Σ_blocks a_bᵀ P_b a_b still couples the blocks through the joint
+  gain, and with zero cross-covariances a step equals the full EKF's (the tests check it). It
+  drops the cross-covariances the full step would build between units. On
+  ``benchmarks/recursive_step.py``'s synthetic 4 → 3 stream that costs accuracy (%RMSE 8.2
+  with 20 units against the full EKF's 6.4 with 27); on the flight data the decoupled, capped
+  MRAN is the more accurate (one-step NRMSE 0.172 against 0.196 over the first 10 s of each
+  held-out sortie);
+- *localised update*: only the units with φ_k(x) ≥ ``active_threshold`` take the step (a unit
+  below 0.01 contributes under 1 % of its weight and its gradient is as small); the qI the
+  others are owed by each step is added, exactly, when they are next active;
+- *bounded growth*: at most ``max_units`` units; a novel sample past the cap gets the EKF step;
+- *thresholds per channel*: E1 = e1 √n_outputs, E2 = e2 √n_outputs (RMS error per output) and
+  ε = e3 √n_inputs (RMS distance per input), so one setting suits 14 outputs or 2. The paper
+  compares ‖e‖ and ‖x − μ‖, which grow with the channel count, with fixed numbers: on 14
+  outputs at persistence's accuracy ‖e‖ (0.45 typical) exceeded the old E1 = 0.3 and E2 = 0.2
+  on most samples, and on 19 inputs sensor noise alone moves consecutive samples 0.54 apart,
+  farther than the old ε_min = 0.3, so the novelty test passed ever more often as ε decayed.
+
+The MLP's and HMLP's RPE step is computed without forming ψ or a new P: ψᵀP comes from ψ's
+structure (the output layers' rows touch one output each), P is kept as a scalar times a matrix
+so that the constant-trace rescaling changes the scalar alone, and the rank-n_outputs downdate
+is one in-place BLAS call on the matrix; the arithmetic is the same as written above (a test
+compares the two).
 """
 from __future__ import annotations
 
+import gc
 import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from scipy.linalg import lapack
+from scipy.linalg.blas import dgemm
 
 
 class OnlineLearner(Protocol):
@@ -66,26 +100,47 @@ class OnlineLearner(Protocol):
 
 @dataclass
 class OnlineRun:
-    """One pass over a stream. Shapes: predictions (T, n_outputs); step_seconds and n_hidden (T,)."""
+    """One pass over a stream. Shapes: predictions (T, n_outputs); step_seconds, step_cpu_seconds
+    and n_hidden (T,). ``step_seconds`` is each update's wall time, what a 100 Hz loop has to fit
+    in; ``step_cpu_seconds`` the CPU time this thread spent in it, which leaves out the time the
+    process waited while other processes ran, so the two apart tell the learner's cost from the
+    machine's load."""
     predictions: np.ndarray
     step_seconds: np.ndarray
     n_hidden: np.ndarray
+    step_cpu_seconds: np.ndarray | None = None
 
 
 def run_online(learner: OnlineLearner, inputs: np.ndarray, targets: np.ndarray) -> OnlineRun:
     """Stream ``inputs`` (T, n_inputs) and ``targets`` (T, n_outputs) through ``learner`` in order,
-    recording each one-step-ahead prediction, the wall time of each update and the unit count."""
+    recording each one-step-ahead prediction, the wall and CPU time of each update and the unit
+    count.
+
+    Python's cyclic garbage collector is paused for the stream, as a real-time loop would pause
+    it: a collection walks every object of the process (in ``flexid-online``, the data module,
+    torch and Hydra's objects), took tens to hundreds of milliseconds inside whichever step it
+    fell in, and says nothing about the learner. The learners make no reference cycles, so
+    reference counting still frees all they drop."""
     inputs = np.asarray(inputs, dtype=np.float64)
     targets = np.asarray(targets, dtype=np.float64)
     predictions = np.empty_like(targets)
     step_seconds = np.empty(len(inputs))
+    cpu_seconds = np.empty(len(inputs))
     n_hidden = np.empty(len(inputs), dtype=np.int64)
-    for t, (x, y) in enumerate(zip(inputs, targets)):
-        start = time.perf_counter()
-        predictions[t] = learner.update(x, y)
-        step_seconds[t] = time.perf_counter() - start
-        n_hidden[t] = learner.n_hidden
-    return OnlineRun(predictions, step_seconds, n_hidden)
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        for t, (x, y) in enumerate(zip(inputs, targets)):
+            cpu_start = time.thread_time()
+            start = time.perf_counter()
+            predictions[t] = learner.update(x, y)
+            step_seconds[t] = time.perf_counter() - start
+            cpu_seconds[t] = time.thread_time() - cpu_start
+            n_hidden[t] = learner.n_hidden
+    finally:
+        if collecting:
+            gc.enable()
+    return OnlineRun(predictions, step_seconds, n_hidden, cpu_seconds)
 
 
 def online_metrics(targets: np.ndarray, predictions: np.ndarray) -> dict[str, np.ndarray | float]:
@@ -166,8 +221,11 @@ class RecursiveMLP:
         self.W2[:] = rng.normal(0.0, 0.1 / np.sqrt(n_hidden), self.W2.shape)
         # Default trace: 1 per parameter (P starts at I), as for ConstantTraceRLS.
         self.trace = float(self.theta.size if trace is None else trace)
-        self.P = np.eye(self.theta.size) * (self.trace / self.theta.size)
+        # P is kept as α · S: the constant-trace rescaling changes the scalar α, not every entry of P.
+        self._S = np.eye(self.theta.size) * (self.trace / self.theta.size)
+        self._alpha, self._trace_S = 1.0, self.trace
         self._eye_out = np.eye(n_outputs)
+        self._steps = 0
 
     # The named weights are views into theta made on each access, never stored: a stored view
     # would survive copy.deepcopy as an independent array, and the copy would learn into theta
@@ -185,6 +243,16 @@ class RecursiveMLP:
     @property
     def n_hidden(self) -> int:
         return self.b1.size
+
+    @property
+    def P(self) -> np.ndarray:
+        """The covariance (n_params, n_params), a copy."""
+        return self._alpha * self._S
+
+    @P.setter
+    def P(self, value: np.ndarray) -> None:
+        self._S, self._alpha = np.array(value, dtype=np.float64, order="C"), 1.0
+        self._trace_S = float(np.trace(self._S))
 
     def _forward(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Hidden activations (n_hidden,) and outputs (n_outputs,)."""
@@ -206,21 +274,54 @@ class RecursiveMLP:
             blocks.append(np.kron(self._eye_out, x[:, None]))
         return np.vstack(blocks)
 
+    def _psi_transpose(self, Z: np.ndarray, x: np.ndarray, h: np.ndarray, sensitivity: np.ndarray) -> np.ndarray:
+        """ψᵀZ for Z (n_params, columns) -> (n_outputs, columns), from ψ's structure instead of the
+        dense ψ: W₁'s rows enter through the hidden sensitivities times x, W₂'s row j through h on
+        output j alone, b₂ as the identity, W_lin's row j through x on output j alone."""
+        (a0, b0, (H, n_in)), (a1, b1, _), (a2, b2, (ny, _)), (a3, b3, _) = self._blocks[:4]
+        columns = Z.shape[1]
+        hidden = np.matmul(x, Z[a0:b0].reshape(H, n_in, columns))    # (H, columns)
+        hidden += Z[a1:b1]
+        out = sensitivity.T @ hidden
+        out += np.matmul(h, Z[a2:b2].reshape(ny, H, columns))
+        out += Z[a3:b3]
+        if self.hybrid:
+            a4, b4, _ = self._blocks[4]
+            out += np.matmul(x, Z[a4:b4].reshape(ny, n_in, columns))
+        return out
+
     def update(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         h, y_hat = self._forward(x)
-        psi = self._gradient(x, h)
-        P_psi = self.P @ psi
-        innovation = psi.T @ P_psi + self.forgetting * self._eye_out
-        gain = np.linalg.solve(innovation, P_psi.T).T                 # Pψ (ψᵀPψ + λI)⁻¹
-        self.theta += gain @ (y - y_hat)
-        P = (self.P - gain @ P_psi.T) / self.forgetting
-        self.P = _rescale_to_trace(0.5 * (P + P.T), self.trace)   # symmetric against round-off
+        sensitivity = self.W2.T * (1.0 - h**2)[:, None]              # ∂y_j/∂(W₁x + b₁)_i, (H, ny)
+        alpha, S = self._alpha, self._S
+        P_psi = alpha * np.ascontiguousarray(self._psi_transpose(S, x, h, sensitivity).T)   # Pψ (P = Pᵀ)
+        innovation = self._psi_transpose(P_psi, x, h, sensitivity) + self.forgetting * self._eye_out
+        upper, info = lapack.dpotrf(0.5 * (innovation + innovation.T), lower=0, clean=1)
+        if info:
+            raise np.linalg.LinAlgError(f"RecursiveMLP: ψᵀPψ + λI is not positive definite (dpotrf {info})")
+        u_inverse, _ = lapack.dtrtri(upper, lower=0)                # (ψᵀPψ + λI)⁻¹ = U⁻¹U⁻ᵀ
+        B = P_psi @ u_inverse                                        # gain Pψ(ψᵀPψ + λI)⁻¹ = B U⁻ᵀ
+        self.theta += B @ ((y - y_hat) @ u_inverse)
+        # P ← c (P − BBᵀ) / trace(P − BBᵀ), the RPE update with the constant-trace rescaling (which
+        # undoes the 1/λ). With P = αS: S ← S − BBᵀ/α, one in-place BLAS rank update of S's memory
+        # (S symmetric, so S.T is S), and α ← c / trace S, trace S falling by ‖B‖²/α.
+        updated = dgemm(-1.0 / alpha, B, B, beta=1.0, c=S.T, trans_b=1, overwrite_c=1)
+        if not np.may_share_memory(updated, S):   # S was not contiguous, so dgemm wrote a copy
+            self._S = S = np.ascontiguousarray(updated.T)
+        self._trace_S -= float(np.sum(B * B)) / alpha
+        self._alpha = alpha = self.trace / self._trace_S
+        self._steps += 1
+        if self._steps % 100 == 0 or alpha > 1e8:
+            # fold α back into S now and then, restore S = Sᵀ against round-off, and retake its trace
+            self._S = (0.5 * alpha) * (S + S.T)
+            self._alpha, self._trace_S = 1.0, float(np.trace(self._S))
         return y_hat
 
 
 def gaussian(x: np.ndarray, centres: np.ndarray, widths: np.ndarray) -> np.ndarray:
     """exp(-‖x - c_k‖² / σ_k²) for x (n_inputs,), centres (K, n_inputs), widths (K,) -> (K,)."""
-    return np.exp(-np.sum((x - centres) ** 2, axis=1) / widths**2)
+    offsets = x - centres
+    return np.exp(-(offsets * offsets).sum(axis=1) / widths**2)
 
 
 class RecursiveRBF:
@@ -249,37 +350,63 @@ class RecursiveRBF:
 class MRAN:
     """Minimal resource allocating network (see the module docstring for the equations).
 
-    w is one flat vector [α₀ (n_outputs), then per unit (α_k (n_outputs), μ_k (n_inputs), σ_k)];
-    ``bias``, ``weights`` (K, n_outputs), ``centres`` (K, n_inputs), ``widths`` (K,) are views.
-    Defaults suit normalised data: E1 = 0.3 and E2 = 0.2 target standard deviations (lower ones
-    multiply the units with little gain in accuracy), ε shrinking from 1.5 to 0.3 input standard
-    deviations over the first ~1600 samples, κ = 0.87 (the usual RAN/MRAN choice), M = 48,
-    δ = 0.01, S_w = 200 (2 s at 100 Hz), R = 0.1 (a tenth of a target's variance; R = 1 gave
-    more units and a worse fit on benchmarks/recursive_step.py's stream).
+    Parameters live in one flat buffer sized for ``max_units``; ``w`` is its live part
+    [α₀ (n_outputs), then per unit (α_k (n_outputs), μ_k (n_inputs), σ_k)], and ``bias``,
+    ``weights`` (K, n_outputs), ``centres`` (K, n_inputs), ``widths`` (K,) are views into it.
+    The covariance is stored by blocks: ``P_bias`` (n_outputs, n_outputs) and one
+    (unit_size, unit_size) block per unit in ``P_units``; ``P`` assembles the block-diagonal whole
+    (for inspection, never used by the update).
+
+    Thresholds are per channel, so one setting suits any number of outputs and inputs: the error
+    tests use the RMS over outputs, ‖e‖/√n_outputs (E1 = e1 · √n_outputs in the paper's ‖e‖ form),
+    and the novelty test the RMS distance per input, d/√n_inputs (ε = e3 · √n_inputs). Defaults
+    suit normalised data (unit variance per channel) and the default campaign's 19 → 14 stream,
+    where one sample's sensor noise alone moves the inputs 0.12 per input (RMS) and persistence
+    errs by 0.12 per output: E1 = 0.15 and E2 = 0.1 per output, ε from 0.6 to 0.2 per input over
+    the first ~1100 samples, κ = 0.87 (the usual RAN/MRAN choice), M = 48, δ = 0.01, S_w = 200
+    (2 s at 100 Hz), R = 0.1, at most 20 units, the EKF step for the units with φ_k ≥ 0.01.
     """
 
-    def __init__(self, n_inputs: int, n_outputs: int, e1: float = 0.3, e2: float = 0.2,
-                 e3_max: float = 1.5, e3_min: float = 0.3, decay: float = 0.999, kappa: float = 0.87,
+    winner_only = False   # EMRAN: the EKF step touches the bias and the nearest unit only
+
+    def __init__(self, n_inputs: int, n_outputs: int, e1: float = 0.15, e2: float = 0.1,
+                 e3_max: float = 0.6, e3_min: float = 0.2, decay: float = 0.999, kappa: float = 0.87,
                  window: int = 48, delta: float = 0.01, prune_window: int = 200,
-                 p0: float = 1.0, q: float = 1e-3, r: float = 0.1):
+                 p0: float = 1.0, q: float = 1e-3, r: float = 0.1, max_units: int = 20,
+                 active_threshold: float = 0.01):
+        if max_units < 1:
+            raise ValueError(f"max_units must be >= 1, got {max_units}")
         self.n_inputs, self.n_outputs = n_inputs, n_outputs
         self.e1, self.e2, self.e3_max, self.e3_min, self.decay = e1, e2, e3_max, e3_min, decay
         self.kappa, self.delta, self.prune_window = kappa, delta, prune_window
         self.p0, self.q, self.r = p0, q, r
+        self.max_units, self.active_threshold = int(max_units), float(active_threshold)
         self.unit_size = n_outputs + n_inputs + 1
-        self.w = np.zeros(n_outputs)
-        self.P = np.eye(n_outputs) * p0
-        self.below_delta = np.zeros(0, dtype=np.int64)   # consecutive negligible samples per unit
+        self._parameters = np.zeros(n_outputs + self.max_units * self.unit_size)
+        self.P_bias = np.eye(n_outputs) * p0
+        self.P_units = np.zeros((self.max_units, self.unit_size, self.unit_size))
+        # MRAN adds qI to every block at every EKF step; a block the step does not touch gets only
+        # that, so it is added when the block is next used: the EKF steps since ``_q_from[k]``.
+        self._q_from = np.zeros(self.max_units, dtype=np.int64)
+        self.ekf_steps = 0
+        self.below_delta = np.zeros(self.max_units, dtype=np.int64)  # consecutive negligible samples
+        self.n_units = 0
         self.squared_errors: deque[float] = deque(maxlen=window)
         self.samples_seen = 0
+        self._eye_out = np.eye(n_outputs)
+        self._eye_unit = np.eye(self.unit_size)
 
     @property
     def n_hidden(self) -> int:
-        return len(self.below_delta)
+        return self.n_units
+
+    @property
+    def w(self) -> np.ndarray:
+        return self._parameters[:self.n_outputs + self.n_units * self.unit_size]
 
     @property
     def bias(self) -> np.ndarray:
-        return self.w[:self.n_outputs]
+        return self._parameters[:self.n_outputs]
 
     @property
     def _units(self) -> np.ndarray:
@@ -297,6 +424,23 @@ class MRAN:
     def widths(self) -> np.ndarray:
         return self._units[:, -1]
 
+    def _pending_q(self, units: np.ndarray | slice) -> np.ndarray:
+        """The qI each unit's block is owed by the EKF steps that did not touch it, as q · count."""
+        if self.winner_only:   # EMRAN adds q only to the blocks it updates
+            return np.zeros(len(self._q_from[units]))
+        return self.q * (self.ekf_steps - self._q_from[units])
+
+    @property
+    def P(self) -> np.ndarray:
+        """The whole covariance, block-diagonal [bias, unit 1, ..., unit K], pending q included."""
+        n_out, size, K = self.n_outputs, self.unit_size, self.n_units
+        P = np.zeros((n_out + K * size, n_out + K * size))
+        P[:n_out, :n_out] = self.P_bias
+        blocks = self.P_units[:K] + self._pending_q(slice(0, K))[:, None, None] * self._eye_unit
+        for k in range(K):
+            P[n_out + k * size:n_out + (k + 1) * size, n_out + k * size:n_out + (k + 1) * size] = blocks[k]
+        return P
+
     def predict(self, x: np.ndarray) -> np.ndarray:
         return self.bias + gaussian(x, self.centres, self.widths) @ self.weights
 
@@ -304,97 +448,123 @@ class MRAN:
         units = self._units
         weights, centres, widths = units[:, :self.n_outputs], units[:, self.n_outputs:-1], units[:, -1]
         offsets = x - centres
-        squared_distances = np.sum(offsets**2, axis=1)
+        squared_distances = (offsets * offsets).sum(axis=1)
         phi = np.exp(-squared_distances / widths**2)
         y_hat = self.bias + phi @ weights
         error = y - y_hat
 
-        error_norm = float(np.sqrt(error @ error))
-        self.squared_errors.append(error_norm**2)
-        windowed_rms = np.sqrt(sum(self.squared_errors) / len(self.squared_errors))
-        resolution = max(self.e3_max * self.decay**self.samples_seen, self.e3_min)
+        squared_error = float(error @ error)
+        self.squared_errors.append(squared_error)
+        windowed_ms = sum(self.squared_errors) / len(self.squared_errors)
+        resolution = max(self.e3_max * self.decay**self.samples_seen, self.e3_min) * np.sqrt(self.n_inputs)
         self.samples_seen += 1
-        nearest = int(np.argmin(squared_distances)) if self.n_hidden else -1
-        distance = np.sqrt(squared_distances[nearest]) if self.n_hidden else np.inf
+        nearest = int(np.argmin(squared_distances)) if self.n_units else -1
+        distance = float(np.sqrt(squared_distances[nearest])) if self.n_units else np.inf
 
-        if error_norm > self.e1 and windowed_rms > self.e2 and distance > resolution:
-            width = self.kappa * (distance if self.n_hidden else resolution)
+        novel = (squared_error > self.e1**2 * self.n_outputs and windowed_ms > self.e2**2 * self.n_outputs
+                 and distance > resolution)
+        if novel and self.n_units < self.max_units:
+            width = self.kappa * (distance if self.n_units else resolution)
             self._add_unit(weight=error, centre=x, width=width)
         else:
-            self._ekf_update(self._units_to_update(nearest), error, phi, offsets, squared_distances)
+            self._ekf_update(self._units_to_update(nearest, phi), error, phi, offsets, squared_distances)
         self._prune(x)
         return y_hat
 
-    winner_only = False   # EMRAN: the EKF step touches the bias and the nearest unit only
-
-    def _units_to_update(self, nearest: int) -> np.ndarray:
-        return np.array([nearest]) if self.winner_only and self.n_hidden else np.arange(self.n_hidden)
+    def _units_to_update(self, nearest: int, phi: np.ndarray) -> np.ndarray:
+        if self.winner_only:
+            return np.array([nearest]) if self.n_units else np.zeros(0, dtype=np.int64)
+        return np.flatnonzero(phi >= self.active_threshold)
 
     def _add_unit(self, weight: np.ndarray, centre: np.ndarray, width: float) -> None:
-        self.w = np.concatenate([self.w, weight, centre, [width]])
-        n_old = len(self.P)
-        P = np.zeros((n_old + self.unit_size, n_old + self.unit_size))
-        P[:n_old, :n_old] = self.P
-        P[n_old:, n_old:] = np.eye(self.unit_size) * self.p0
-        self.P = P
-        self.below_delta = np.append(self.below_delta, 0)
+        k, n_out, size = self.n_units, self.n_outputs, self.unit_size
+        self._parameters[n_out + k * size:n_out + (k + 1) * size] = np.concatenate([weight, centre, [width]])
+        self.P_units[k] = self._eye_unit * self.p0
+        self._q_from[k] = self.ekf_steps
+        self.below_delta[k] = 0
+        self.n_units += 1
+
+    def _unit_gradients(self, which: np.ndarray, phi: np.ndarray, offsets: np.ndarray,
+                        squared_distances: np.ndarray) -> np.ndarray:
+        """∂f/∂(α_k, μ_k, σ_k) of the units ``which``, dense, (len(which), unit_size, n_outputs)."""
+        n_out = self.n_outputs
+        units = self._units[which]
+        weights, widths, phi = units[:, :n_out], units[:, -1], phi[which]
+        d_weights = phi[:, None, None] * self._eye_out
+        d_centres = (2.0 * phi / widths**2)[:, None, None] * offsets[which][:, :, None] * weights[:, None, :]
+        d_widths = (2.0 * phi * squared_distances[which] / widths**3)[:, None] * weights
+        return np.concatenate([d_weights, d_centres, d_widths[:, None, :]], axis=1)
 
     def _gradient(self, which: np.ndarray, phi: np.ndarray, offsets: np.ndarray,
                   squared_distances: np.ndarray) -> np.ndarray:
         """a = ∂f/∂w for the bias and the units ``which``, (n_outputs + len(which) · unit_size,
         n_outputs), rows in w's layout; the other arguments hold all K units."""
-        n_out = self.n_outputs
-        units = self._units[which]
-        weights, widths, phi = units[:, :n_out], units[:, -1], phi[which]
-        d_weights = phi[:, None, None] * np.eye(n_out)
-        d_centres = (2.0 * phi / widths**2)[:, None, None] * offsets[which][:, :, None] * weights[:, None, :]
-        d_widths = (2.0 * phi * squared_distances[which] / widths**3)[:, None] * weights
-        per_unit = np.concatenate([d_weights, d_centres, d_widths[:, None, :]], axis=1)
-        return np.vstack([np.eye(n_out), per_unit.reshape(-1, n_out)])
+        per_unit = self._unit_gradients(which, phi, offsets, squared_distances)
+        return np.vstack([self._eye_out, per_unit.reshape(-1, self.n_outputs)])
 
     def _ekf_update(self, which: np.ndarray, error: np.ndarray, phi: np.ndarray,
                     offsets: np.ndarray, squared_distances: np.ndarray) -> None:
-        """EKF step on the bias and the units ``which``, using their block of P."""
+        """Decoupled EKF step on the bias and the units ``which``, block by block (module docstring).
+
+        A unit's gradient is a_k = [φ_k I; c_k α_kᵀ] (rows α_k, then μ_k and σ_k, with
+        c_k = [2φ_k (x - μ_k) / σ_k², 2φ_k ‖x - μ_k‖² / σ_k³]), so P_k a_k and a_kᵀ P_k a_k are
+        formed from that structure without the dense a_k. With S = UᵀU (Cholesky) and
+        B_k = P_k a_k U⁻¹, the gain term P_k a_k S⁻¹ a_kᵀ P_k is B_k B_kᵀ."""
         n_out = self.n_outputs
-        gradient = self._gradient(which, phi, offsets, squared_distances)
-        if not self.winner_only:
-            P = self.P
-        else:
-            rows = np.concatenate([np.arange(n_out), n_out + (which[:, None] * self.unit_size
-                                                              + np.arange(self.unit_size)).ravel()])
-            block = np.ix_(rows, rows)
-            P = self.P[block]
-        Pa = P @ gradient
-        gain = np.linalg.solve(gradient.T @ Pa + self.r * np.eye(n_out), Pa.T).T
-        P = P - gain @ Pa.T
-        P[np.diag_indices_from(P)] += self.q
-        P = 0.5 * (P + P.T)    # keep P symmetric against round-off
-        if not self.winner_only:
-            self.w += gain @ error
-            self.P = P
-        else:
-            # Decoupled EKF: P stays block-diagonal (bias, unit by unit). Keeping the bias-winner
-            # cross terms would leave them stale once another unit wins, and P would soon stop
-            # being positive definite.
-            P[:n_out, n_out:] = 0.0
-            P[n_out:, :n_out] = 0.0
-            self.w[rows] += gain @ error
-            self.P[block] = P
+        units = self._units[which]                                # (m, size), a copy
+        alpha, widths, phi_k = units[:, :n_out], units[:, -1], phi[which]
+        c = np.empty((len(which), self.n_inputs + 1))
+        c[:, :-1] = offsets[which] * (2.0 * phi_k / widths**2)[:, None]
+        c[:, -1] = 2.0 * phi_k * squared_distances[which] / widths**3
+        P = self.P_units[which]                                   # (m, size, size), a copy
+        owed = self._pending_q(which)
+        if owed.any():
+            P += owed[:, None, None] * self._eye_unit
+        Pa = P[:, :, :n_out] * phi_k[:, None, None]
+        Pa += np.matmul(P[:, :, n_out:], c[:, :, None]) * alpha[:, None, :]
+        aPa = Pa[:, :n_out, :] * phi_k[:, None, None]
+        aPa += alpha[:, :, None] * np.matmul(c[:, None, :], Pa[:, n_out:, :])
+        # The bias's gradient is I: its term in the innovation is P_bias itself.
+        innovation = self.P_bias + aPa.sum(axis=0) + self.r * self._eye_out
+        upper, info = lapack.dpotrf(0.5 * (innovation + innovation.T), lower=0, clean=1)
+        if info:
+            raise np.linalg.LinAlgError(f"MRAN: the innovation covariance is not positive definite (dpotrf {info})")
+        u_inverse, _ = lapack.dtrtri(upper, lower=0)              # S⁻¹ = U⁻¹U⁻ᵀ
+        correction = u_inverse @ (error @ u_inverse)              # S⁻¹ e
+        self.bias[:] += self.P_bias @ correction
+        units += Pa @ correction                                  # K_k e = P_k a_k S⁻¹ e
+        self._units[which] = units
+        B = self.P_bias @ u_inverse
+        self.P_bias -= B @ B.T
+        self.P_bias += self.q * self._eye_out
+        B = Pa @ u_inverse
+        P -= np.matmul(B, np.ascontiguousarray(B.transpose(0, 2, 1)))
+        P += self.q * self._eye_unit
+        self.P_units[which] = P
+        self._q_from[which] = self.ekf_steps + 1
+        self.ekf_steps += 1
+        if self.ekf_steps % 100 == 0:   # round-off can leave B Bᵀ a hair asymmetric: restore P = Pᵀ
+            live = self.P_units[:self.n_units]
+            live[:] = 0.5 * (live + live.transpose(0, 2, 1))
+            self.P_bias = 0.5 * (self.P_bias + self.P_bias.T)
 
     def _prune(self, x: np.ndarray) -> None:
-        if not self.n_hidden:
+        if not self.n_units:
             return
+        K = self.n_units
         contributions = np.abs(self.weights * gaussian(x, self.centres, self.widths)[:, None])
         largest = contributions.max(axis=0)
-        ratios = np.divide(contributions, largest, out=np.zeros_like(contributions), where=largest > 0)
-        negligible = np.all(ratios < self.delta, axis=1)
-        self.below_delta = np.where(negligible, self.below_delta + 1, 0)
-        doomed = np.flatnonzero(self.below_delta >= self.prune_window)
-        if doomed.size:
-            rows = self.n_outputs + (doomed[:, None] * self.unit_size + np.arange(self.unit_size)).ravel()
-            self.w = np.delete(self.w, rows)
-            self.P = np.delete(np.delete(self.P, rows, axis=0), rows, axis=1)
-            self.below_delta = np.delete(self.below_delta, doomed)
+        # r_kj = |o_kj| / max_i |o_ij| < δ, an output that no unit reaches counting as negligible
+        negligible = ((contributions < self.delta * largest) | (largest == 0.0)).all(axis=1)
+        self.below_delta[:K] = np.where(negligible, self.below_delta[:K] + 1, 0)
+        doomed = self.below_delta[:K] >= self.prune_window
+        if doomed.any():
+            kept = np.flatnonzero(~doomed)
+            n = len(kept)
+            self._units[:n] = self._units[kept]   # w's live part shrinks below; order is kept
+            for table in (self.P_units, self._q_from, self.below_delta):
+                table[:n] = table[kept]
+            self.n_units = n
 
 
 class EMRAN(MRAN):

@@ -53,7 +53,8 @@ class SortieReplay:
     sortie_id: str
     time_s: np.ndarray  # (T,) target times
     n_hidden: np.ndarray  # (T,)
-    step_seconds: np.ndarray  # (T,)
+    step_seconds: np.ndarray  # (T,) wall time of each update
+    step_cpu_seconds: np.ndarray  # (T,) this thread's CPU time in it: the wall time less waits for other processes
     selection: dict[str, np.ndarray] | None = None  # multi-network: criterion -> (T, groups), 0 online 1 offline
     retrained: np.ndarray | None = None  # multi-network: (T, subsystems) whether the online net retrained
 
@@ -153,7 +154,7 @@ def replay(cfg: DictConfig, run_dir: Path) -> tuple[pd.DataFrame, list[SortieRep
             selection = {"criterion 1": streams["selection1"], "criterion 2": streams["selection2"]}
             switches[sortie_id] = {k: int(switching_count(v).sum()) for k, v in selection.items()}
         traces.append(SortieReplay(sortie_id, windows.target_time_s.to_numpy()[ids], run.n_hidden, run.step_seconds,
-                                   selection, streams["retrained"] if streams else None))
+                                   run.step_cpu_seconds, selection, streams["retrained"] if streams else None))
     all_measured = np.concatenate(pooled["measured"])
     all_predicted = {n: np.concatenate(v) for n, v in pooled["predicted"].items()}
     rows += score_predictions(all_measured, all_predicted, outputs, wrapping,
@@ -165,10 +166,13 @@ def replay(cfg: DictConfig, run_dir: Path) -> tuple[pd.DataFrame, list[SortieRep
     metrics.insert(2, "window", window)
     metrics.insert(3, "channel_set", datamodule.channels.name)
     steps = np.concatenate([t.step_seconds for t in traces])
+    cpu = np.concatenate([t.step_cpu_seconds for t in traces])
     period = 1.0 / datamodule.fs_hz
     summary = {"learner": learner_name, "subject": next(iter(normalised)), "window": window,
                "mean_ms": 1e3 * float(steps.mean()), "median_ms": 1e3 * float(np.median(steps)),
                "max_ms": 1e3 * float(steps.max()), "p99_ms": 1e3 * float(np.quantile(steps, 0.99)),
+               "cpu_mean_ms": 1e3 * float(cpu.mean()), "cpu_median_ms": 1e3 * float(np.median(cpu)),
+               "cpu_max_ms": 1e3 * float(cpu.max()),
                "sample_period_ms": 1e3 * period, "steps_over_period": int((steps > period).sum()),
                "steps": len(steps), "final_units": {t.sortie_id: int(t.n_hidden[-1]) for t in traces},
                # The studies' tables: MSE on the normalised targets, pooled over the sorties.
@@ -257,7 +261,10 @@ def report_markdown(metrics: pd.DataFrame, summary: dict, figures: list[str]) ->
              f"Per-step time (prediction, selection and learning): mean {summary['mean_ms']:.3f} ms, median "
              f"{summary['median_ms']:.3f} ms, 99th percentile {summary['p99_ms']:.3f} ms, max {summary['max_ms']:.3f} ms, "
              f"against the {summary['sample_period_ms']:.0f} ms sample period ({summary['steps_over_period']} of "
-             f"{summary['steps']} steps over it). Hidden units at the end: {summary['final_units']}.", ""]
+             f"{summary['steps']} steps over it). CPU time per step (the same steps less the time this process "
+             f"waited while others ran): mean {summary['cpu_mean_ms']:.3f} ms, median "
+             f"{summary['cpu_median_ms']:.3f} ms, max {summary['cpu_max_ms']:.3f} ms. "
+             f"Hidden units at the end: {summary['final_units']}.", ""]
     if "switching_count" in summary:
         lines += ["## Multi-network", "",
                   "Offline networks (batch Levenberg–Marquardt on training sorties): " + "; ".join(
@@ -314,7 +321,7 @@ def write_outputs(run_dir: Path, metrics: pd.DataFrame, traces: list[SortieRepla
             for name, fig in figures.items():
                 writer.add_figure(f"online/{Path(name).stem}", fig, close=False)
             writer.add_text("online/report", report)
-            for key in ("mean_ms", "median_ms", "max_ms"):
+            for key in ("mean_ms", "median_ms", "max_ms", "cpu_mean_ms", "cpu_max_ms"):
                 writer.add_scalar(f"online/step_{key}", summary[key])
             for row in metrics[(metrics.sortie == "all") & (metrics.channel == "mean")].itertuples():
                 writer.add_scalar(f"eval/one_step/{row.predictor}/nrmse_mean", row.nrmse)
