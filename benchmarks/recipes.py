@@ -8,9 +8,17 @@ the validation sortie) on the same samples, with the training wall time and each
     python benchmarks/recipes.py                     # best_ffnn, best_lstm, best_subnet, linear_output_error
     python benchmarks/recipes.py --recipes best_subnet --channels rigid
     python benchmarks/recipes.py --recipes best_ffnn -- linear_skip=true   # extra overrides
+    python benchmarks/recipes.py --recipes best_ffnn --ablation            # what the wing signals buy
 
-Each run is kept under ``--out`` (default ``outputs/recipes/<channels>/<recipe>``); a run folder
-that already holds an evaluation is reported without training again (``--retrain`` to redo it).
+``--ablation`` (issue 13 item 5) trains the recipes, same splits and seed, on the rigid-only,
+strain, accelerometer and full channel sets, each with a wing signal in both free-run modes:
+wing-aided (the measured wing signals drive free-run) and simulation (``channels.free_run_mode=
+simulation``: they are predicted and fed back, only the controls measured). The rigid set is
+simulation in either mode, so it runs once. Every mean is over the 13 rigid-body outputs.
+
+Each run is kept under ``--out`` (default ``outputs/recipes/<channels>[_simulation]/<recipe>``);
+a run folder that already holds an evaluation is reported without training again (``--retrain``
+to redo it).
 """
 from __future__ import annotations
 
@@ -28,51 +36,77 @@ BIN = Path(sys.executable).parent
 MODES = ("one_step", "free_run_1s", "free_run_5s", "free_run_segment")
 
 
-def run_recipe(recipe: str, channels: str, run_dir: Path, extra: list[str], retrain: bool) -> float | None:
+ABLATION_CHANNELS = ("rigid", "strain", "accel", "eolo")
+FREE_RUN_MODES = ("wing_aided", "simulation")
+
+
+def run_recipe(recipe: str, channels: str, run_dir: Path, extra: list[str], retrain: bool,
+               free_run_mode: str = "wing_aided") -> float | None:
     """Train and evaluate one recipe; the training wall time in seconds (None: reused)."""
     if (run_dir / "evaluation" / "metrics.csv").is_file() and not retrain:
         return None
     started = time.perf_counter()
     subprocess.run([str(BIN / "flexid-train"), f"experiment={recipe}", f"channels={channels}",
-                    f"hydra.run.dir={run_dir}", *extra], check=True)
+                    f"channels.free_run_mode={free_run_mode}", f"hydra.run.dir={run_dir}", *extra], check=True)
     seconds = time.perf_counter() - started
     subprocess.run([str(BIN / "flexid-evaluate"), f"run={run_dir}"], check=True)
     (run_dir / "train_seconds.txt").write_text(f"{seconds:.0f}\n")
     return seconds
 
 
-def summary(run_dir: Path) -> pd.DataFrame:
-    """mode x predictor: mean NRMSE over the outputs, pooled over the held-out sorties."""
+def summary(run_dir: Path) -> tuple[pd.DataFrame, str]:
+    """mode x predictor: mean NRMSE over the (scored) outputs, pooled over the held-out sorties;
+    and the run's free-run mode as flexid-evaluate names it."""
     metrics = pd.read_csv(run_dir / "evaluation" / "metrics.csv")
     pooled = metrics[(metrics.sortie == "all") & (metrics.channel == "mean")]
-    return pooled.pivot(index="mode", columns="predictor", values="nrmse").reindex(list(MODES))
+    mode = str(metrics.free_run_mode.iloc[0]) if "free_run_mode" in metrics else "?"
+    return pooled.pivot(index="mode", columns="predictor", values="nrmse").reindex(list(MODES)), mode
+
+
+def arms(channel_sets: list[str], modes: list[str]) -> list[tuple[str, str]]:
+    """(channel set, free-run mode) pairs to train; a set with no wing signal only once, as it
+    is simulation whichever mode is asked for."""
+    from flexid.data.channels import load_channel_set
+
+    picked = []
+    for name in channel_sets:
+        has_wing = bool(load_channel_set(name).measured_responses)
+        picked += [(name, mode) for mode in modes] if has_wing else [(name, modes[0])]
+    return picked
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--recipes", default="best_ffnn,best_lstm,best_subnet,linear_output_error")
-    parser.add_argument("--channels", default="eolo")
+    parser.add_argument("--channels", default="eolo", help="channel sets, comma-separated")
+    parser.add_argument("--free-run-modes", default="wing_aided", help=f"of {', '.join(FREE_RUN_MODES)}")
+    parser.add_argument("--ablation", action="store_true",
+                        help=f"--channels {','.join(ABLATION_CHANNELS)} --free-run-modes {','.join(FREE_RUN_MODES)}")
     parser.add_argument("--out", type=Path, default=Path("outputs/recipes"))
     parser.add_argument("--retrain", action="store_true")
     parser.add_argument("overrides", nargs="*", help="more flexid-train overrides, after --")
     args = parser.parse_args()
+    channel_sets = list(ABLATION_CHANNELS) if args.ablation else args.channels.split(",")
+    modes = list(FREE_RUN_MODES) if args.ablation else args.free_run_modes.split(",")
     rows = []
     for recipe in args.recipes.split(","):
-        run_dir = args.out / args.channels / recipe
-        run_recipe(recipe, args.channels, run_dir, args.overrides, args.retrain)
-        table = summary(run_dir)
-        timing = run_dir / "train_seconds.txt"
-        seconds = float(timing.read_text()) if timing.is_file() else float("nan")  # nan: trained elsewhere
-        baselines = {"persistence": "persistence", "linear_arx": "linear ARX", "linear_arx_tuned": "linear ARX tuned"}
-        present = [b for b in baselines if b in table]  # evaluations before the tuned ARX lack it
-        baseline = table[present].min(axis=1)
-        for mode in MODES:
-            rows.append({"recipe, mode": f"{recipe}, {mode}", "network": table.network[mode],
-                         **{baselines[b]: table[b][mode] for b in present},
-                         "network / better baseline": table.network[mode] / baseline[mode],
-                         "training s": seconds})
-    frame = pd.DataFrame(rows).set_index("recipe, mode")
-    print(render_markdown(frame, f"\nheld-out mean NRMSE over the outputs, pooled (channels={args.channels})"))
+        for channels, free_run_mode in arms(channel_sets, modes):
+            run_dir = args.out / (channels + ("_simulation" if free_run_mode == "simulation" else "")) / recipe
+            run_recipe(recipe, channels, run_dir, args.overrides, args.retrain, free_run_mode)
+            table, evaluated_mode = summary(run_dir)
+            timing = run_dir / "train_seconds.txt"
+            seconds = float(timing.read_text()) if timing.is_file() else float("nan")  # nan: trained elsewhere
+            baselines = {"persistence": "persistence", "linear_arx": "linear ARX",
+                         "linear_arx_tuned": "linear ARX tuned"}
+            present = [b for b in baselines if b in table]  # evaluations before the tuned ARX lack it
+            baseline = table[present].min(axis=1)
+            for mode in MODES:
+                rows.append({"recipe, channels, mode": f"{recipe}, {channels} ({evaluated_mode}), {mode}",
+                             "network": table.network[mode], **{baselines[b]: table[b][mode] for b in present},
+                             "network / better baseline": table.network[mode] / baseline[mode],
+                             "training s": seconds})
+    frame = pd.DataFrame(rows).set_index("recipe, channels, mode")
+    print(render_markdown(frame, "\nheld-out mean NRMSE over the rigid-body outputs, pooled; (mode) = free-run mode"))
     print("\nissue 12 targets: one-step network <= 0.8 x ARX; 5 s <= 0.5 x the better baseline (eolo) or 0.7 x "
           "(rigid); whole segments finite, the best <= 0.5")
 

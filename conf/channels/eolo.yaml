@@ -74,3 +74,8 @@ inputs: null
 # Next-step outputs Z = [ADS(t+1), IRS(t+1)] (eq. 9).
 outputs: [airspeed_mps, altitude_m, alpha_deg, beta_deg,
           ax_mps2, ay_mps2, az_mps2, phi_deg, theta_deg, psi_deg, p_dps, q_dps, r_dps]
+# Free-run mode. wing_aided: the inputs that are neither controls nor outputs (here the 29 wing
+# signals) stay measured in free-run and drive it. simulation: each of them becomes an output
+# too, predicted and fed back, so only the controls are measured; every mean stays over the
+# outputs listed above.   flexid-train channels.free_run_mode=simulation
+free_run_mode: wing_aided

@@ -12,6 +12,7 @@ loss:
   horizon_s: 2.0
   curriculum_epochs: 4
   one_step_weight: 0.0     # plus this much of the one-step loss (normalised targets)
+  response_weight: 1.0     # weight of the unscored outputs (simulation mode's wing responses)
 optimized_metric: val/rmse_norm_free_run_5s/mean
 optim:
   monitor: ${optimized_metric}

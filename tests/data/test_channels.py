@@ -74,6 +74,34 @@ def test_rigid_set_is_controls_air_data_inertial():
     assert rigid.outputs == load_channel_set("eolo").outputs
 
 
+def test_the_ablation_sets_are_the_rigid_set_plus_one_kind_of_wing_signal():
+    rigid = load_channel_set("rigid")
+    groups = {"strain": {"str_lw"}, "accel": {"acc_rw", "acc_cw", "acc_lw"}}
+    for name, wing in groups.items():
+        channels = load_channel_set(name)
+        assert channels.inputs[:len(rigid.inputs)] == rigid.inputs and channels.outputs == rigid.outputs
+        added = channels.inputs[len(rigid.inputs):]
+        assert {channels.spec(n).group for n in added} == wing
+        assert len(added) == sum(s.group in wing for s in channels.specs)  # all of that kind
+        assert channels.free_run_mode == "wing-aided" and channels.measured_responses == added
+
+
+def test_simulation_mode_predicts_every_response_the_set_reads(eolo):
+    assert eolo.free_run_mode == "wing-aided" and len(eolo.measured_responses) == 29  # 23 accelerometers, 6 gauges
+    assert eolo.scored == eolo.outputs
+    simulated = load_channel_set("eolo", overrides=["channels.free_run_mode=simulation"])
+    assert simulated.inputs == eolo.inputs and simulated.free_run_mode == "simulation"
+    assert simulated.outputs == eolo.outputs + eolo.measured_responses  # declared first, then the responses
+    assert simulated.scored == eolo.outputs and simulated.measured_responses == ()
+    # inputs minus outputs: the controls alone, which free-run reads measured
+    assert {simulated.spec(n).group for n in simulated.inputs if n not in simulated.outputs} == {"controls"}
+    # the rigid set has no response beyond its outputs: simulation already, in either mode
+    rigid = load_channel_set("rigid", overrides=["channels.free_run_mode=simulation"])
+    assert rigid.outputs == load_channel_set("rigid").outputs and load_channel_set("rigid").free_run_mode == "simulation"
+    with pytest.raises(ChannelError, match="free_run_mode='simulate'; expected one of wing_aided, simulation"):
+        load_channel_set("eolo", overrides=["channels.free_run_mode=simulate"])
+
+
 def test_misspelt_channel_fails_naming_it():
     with pytest.raises(ChannelError, match=r"unknown channel 'q_degps' in outputs; did you mean 'q_dps'"):
         load_channel_set("eolo", overrides=["channels.outputs=[airspeed_mps,q_degps]"])

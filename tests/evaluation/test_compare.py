@@ -184,3 +184,16 @@ def test_cli_missing_run_is_one_line_and_exit_2(tmp_path):
     assert result.stderr.count("\n") == 1
     assert result.stderr.startswith("flexid-compare: error: ") and "no_such_run" in result.stderr
     assert not (tmp_path / "c.md").exists()
+
+
+def test_free_run_tables_say_which_free_run_mode_their_numbers_come_from(runs):
+    frames, _ = runs
+    markdown, _ = comparison_report(frames, metric="nrmse")
+    assert "free-run" not in markdown  # files older than the column: nothing claimed
+    frames = [f.assign(free_run_mode=mode) for f, mode in zip(frames, ("simulation", "simulation"))]
+    markdown, _ = comparison_report(frames, metric="nrmse")
+    assert "## free_run_5s — NRMSE, pooled over held-out sorties (simulation free-run)" in markdown
+    assert "## one_step — NRMSE, pooled over held-out sorties\n" in markdown  # one-step feeds nothing back
+    frames[1] = frames[1].assign(free_run_mode="wing-aided")
+    markdown, _ = comparison_report(frames, metric="nrmse")
+    assert "(free-run: ffnn simulation; lstm wing-aided)" in markdown

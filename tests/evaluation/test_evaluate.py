@@ -231,6 +231,44 @@ def test_the_report_flags_an_output_whose_copy_free_run_feeds_measured(trained_r
     assert len(flags) == 1 and "az_mps2 ~ a10z_mps2 (corr " in flags[0], flags
 
 
+def test_simulation_mode_feeds_back_every_response_and_scores_the_declared_outputs(trained_runs, tmp_path):
+    from flexid.evaluation.report import report_markdown
+    from flexid.training.rollout import Feedback
+    from flexid.training.run import load_checkpoint
+    from flexid.evaluation.evaluate import resolve_checkpoint
+
+    campaign, runs = trained_runs
+    aided = evaluate(evaluate_config(runs["ffnn"]))
+    assert set(aided.metrics.free_run_mode) == {"wing-aided"}
+    assert "free-run mode: **wing-aided**: 29 measured response(s) (a01z_mps2" in report_markdown(aided)
+
+    run = train_tiny_run(campaign, tmp_path / "simulation", "model=ffnn", "data.window=2",
+                         "channels.free_run_mode=simulation")
+    evaluation = evaluate(evaluate_config(run, "baselines.tuned_arx=false"))
+    declared = load_channel_set("eolo").outputs
+    assert evaluation.outputs[:13] == declared and len(evaluation.outputs) == 13 + 29
+    assert set(evaluation.metrics.free_run_mode) == {"simulation"}
+    # every input but the five controls is predicted and fed back in free-run
+    module = load_checkpoint(resolve_checkpoint(run)[0])
+    feedback = Feedback.of(module.normalizer, evaluation.wrapping)
+    fed = {module.normalizer.feature_names[j] for j in feedback.fed_features.tolist()}
+    assert feedback.feeds_every_target
+    assert set(module.normalizer.feature_names) - fed == {"throttle_pct", "aileron_lh_deg", "aileron_rh_deg",
+                                                          "rudder_deg", "elevator_deg"}
+    # every mean is over the 13 declared outputs, the wing responses scored per channel beside them
+    pooled = evaluation.metrics[evaluation.metrics.sortie == "all"]
+    for (mode, predictor), rows in pooled.groupby(["mode", "predictor"]):
+        by_channel = rows.set_index("channel").nrmse
+        assert by_channel["mean"] == pytest.approx(by_channel[list(declared)].mean()), (mode, predictor)
+        assert np.isfinite(by_channel["a05z_mps2"]) or mode != "one_step"
+    steps = evaluation.horizon[(evaluation.horizon.channel == "mean") & (evaluation.horizon.predictor == "network")]
+    assert len(steps) and steps.nrmse.notna().all()
+    report = report_markdown(evaluation)
+    assert "free-run mode: **simulation**: only the controls are measured" in report
+    assert "the 29 responses predicted for that (a01z_mps2, …) are scored per channel" in report
+    assert not [n for n in evaluation.notes if n.startswith("NEAR-COPIES")]  # nothing measured can copy an output
+
+
 def test_bad_input_is_a_clear_error(trained_runs, tmp_path):
     campaign, runs = trained_runs
     with pytest.raises(ConfigError, match="trained on channel set 'eolo'.*'rigid'"):

@@ -80,6 +80,34 @@ def test_a_one_step_weight_adds_that_much_of_the_one_step_loss_to_the_rollout_lo
         SimulationLoss(one_step_weight=-1.0)
 
 
+def test_a_response_weight_weighs_the_unscored_outputs_in_the_rollout_loss():
+    """x2 stands for a wing response a simulation-mode set predicts and feeds back but does not
+    score: at weight w its squared error counts w times x1's."""
+    from flexid.training.module import IdentificationModule
+
+    torch.manual_seed(6)
+    norm = increment_normalizer([0.0, 1.0, -1.0], [1.0, 2.0, 0.5], [0.1, 0.3])
+    model = FFNN(3, 2, 2, hidden_sizes=(4,)).double()
+    sequences, y = torch.randn(6, 2 + 5, 3, dtype=torch.float64), torch.randn(6, 2, dtype=torch.float64)
+    feedback = Feedback.of(norm, [False, False])
+    losses = {}
+    for weight in (1.0, 0.0, 0.25):
+        module = IdentificationModule(model, norm, ["x1", "x2"], [False, False], torch.optim.Adam, window=2,
+                                      run_info={"scored": ["x1"]},
+                                      loss=SimulationLoss(horizon_s=0.05, curriculum_epochs=0, response_weight=weight))
+        module.log = lambda *args, **kwargs: None  # no trainer to log to
+        losses[weight] = module._multi_step((sequences, y))
+    torch.testing.assert_close(losses[1.0], simulation_error(model, sequences, 2, 5, feedback)[0])
+    # per-output rollout errors, from the weights that pick one output each
+    x1 = simulation_error(model, sequences, 2, 5, feedback, torch.tensor([1.0, 0.0], dtype=torch.float64))[0]
+    x2 = simulation_error(model, sequences, 2, 5, feedback, torch.tensor([0.0, 1.0], dtype=torch.float64))[0]
+    torch.testing.assert_close(losses[1.0], (x1 + x2) / 2)
+    torch.testing.assert_close(losses[0.0], x1)
+    torch.testing.assert_close(losses[0.25], (x1 + 0.25 * x2) / 1.25)
+    with pytest.raises(ConfigError, match="loss.response_weight must be a number >= 0"):
+        SimulationLoss(response_weight=-0.5)
+
+
 def test_the_curriculum_grows_from_one_step_to_the_horizon():
     loss = SimulationLoss(horizon_s=2.0, curriculum_epochs=4)
     steps = [loss.steps(epoch, 200) for epoch in range(6)]

@@ -25,7 +25,8 @@ def main(cfg: DictConfig) -> None:
     channels = ChannelSet.from_config(evaluation.channels_config)
     paths = write_outputs(evaluation, out_dir, channels, draw=cfg.figures, tensorboard=cfg.tensorboard)
     held_out = ", ".join(s.id + (" (LEAKED)" if s.seen_in else "") for s in evaluation.sorties)
-    print(f"\n{evaluation.run} ({evaluation.model}) on held-out {held_out}: mean over outputs, pooled")
+    print(f"\n{evaluation.run} ({evaluation.model}) on held-out {held_out}: mean over outputs, pooled; "
+          f"{evaluation.free_run_mode} free-run")
     print(summary_table(evaluation.metrics))
     print(f"\none-step per channel:\n{channel_table(evaluation.metrics, 'one_step')}")
     print(f"\nreport: {paths['report.md']}\nmetrics: {paths['metrics.csv']}")

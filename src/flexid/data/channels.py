@@ -41,9 +41,17 @@ class ChannelSetConfig:
     channels: list[ChannelSpec]
     outputs: list[str]
     inputs: list[str] | None = None  # None: every channel, in schema order
+    # "wing_aided": inputs outside the controls that are not outputs stay measured in free-run.
+    # "simulation": each of them becomes an output too, predicted and fed back, so free-run is
+    # driven by the controls alone (the declared outputs stay the ones the headline mean is over).
+    free_run_mode: str = "wing_aided"
 
 
 ConfigStore.instance().store(group="channels", name="schema", node=ChannelSetConfig)
+
+FREE_RUN_MODES = ("wing_aided", "simulation")
+# The group whose channels are exogenous: commanded, not a response of the aircraft.
+CONTROLS_GROUP = "controls"
 
 
 def wrap_deg(angle_deg):
@@ -58,6 +66,8 @@ class ChannelSet:
 
     ``inputs`` and ``outputs`` are logged channel names; ``feature_names`` and ``target_names``
     are the network's columns, with each wrapping channel ``x`` split into ``x_sin`` and ``x_cos``.
+    ``scored``: the outputs a headline mean is over (empty: all of them); in simulation mode the
+    declared outputs, not the responses added to them.
     """
 
     name: str
@@ -65,6 +75,7 @@ class ChannelSet:
     topics: Mapping[str, str]
     inputs: tuple[str, ...]
     outputs: tuple[str, ...]
+    scored: tuple[str, ...] = ()
     _by_name: Mapping[str, ChannelSpec] = field(repr=False, compare=False, default=None)
 
     def __post_init__(self):
@@ -87,6 +98,11 @@ class ChannelSet:
             duplicated = sorted({n for n in names if names.count(n) > 1})
             if duplicated:
                 raise ChannelError(f"channel set '{self.name}': {role} list {duplicated} more than once")
+        if not self.scored:
+            object.__setattr__(self, "scored", tuple(self.outputs))
+        unknown = [n for n in self.scored if n not in self.outputs]
+        if unknown:
+            raise ChannelError(f"channel set '{self.name}': scored outputs {unknown} are not among its outputs")
 
     def _check_known(self, name: str, role: str | None = None) -> None:
         if name not in self._by_name:
@@ -107,12 +123,21 @@ class ChannelSet:
         plain = OmegaConf.to_container(typed, resolve=True)
         specs = tuple(ChannelSpec(**c) for c in plain["channels"])
         inputs = plain["inputs"] if plain["inputs"] is not None else [s.name for s in specs]
+        mode, declared = plain["free_run_mode"], list(plain["outputs"])
+        if mode not in FREE_RUN_MODES:
+            raise ChannelError(f"channel set '{plain['name']}': free_run_mode={mode!r}; expected one of "
+                               f"{', '.join(FREE_RUN_MODES)}")
+        outputs = declared
+        if mode == "simulation":  # every measured response becomes a predicted, fed-back output
+            group = {s.name: s.group for s in specs}
+            outputs = declared + [n for n in inputs if n not in declared and group.get(n) != CONTROLS_GROUP]
         return cls(
             name=plain["name"],
             specs=specs,
             topics=dict(plain["topics"]),
             inputs=tuple(inputs),
-            outputs=tuple(plain["outputs"]),
+            outputs=tuple(outputs),
+            scored=tuple(declared),
         )
 
     def spec(self, name: str) -> ChannelSpec:
@@ -128,6 +153,17 @@ class ChannelSet:
     def required(self) -> tuple[str, ...]:
         """Channels a sortie must carry for this set: inputs, then outputs not among them."""
         return self.inputs + tuple(n for n in self.outputs if n not in self.inputs)
+
+    @cached_property
+    def measured_responses(self) -> tuple[str, ...]:
+        """Inputs that free-run keeps measured although they are no controls: the aircraft's
+        responses (wing signals) that drive a wing-aided free-run."""
+        return tuple(n for n in self.inputs if n not in self.outputs and self._by_name[n].group != CONTROLS_GROUP)
+
+    @property
+    def free_run_mode(self) -> str:
+        """``"simulation"`` when free-run is driven by the controls alone, else ``"wing-aided"``."""
+        return "wing-aided" if self.measured_responses else "simulation"
 
     def topic(self, name: str) -> str:
         return self.topics[self.spec(name).group]

@@ -159,6 +159,17 @@ def render_markdown(table: pd.DataFrame, title: str, notes: Sequence[str] = ()) 
     return "\n".join(lines) + "\n"
 
 
+def free_run_modes(frames: list[pd.DataFrame]) -> str:
+    """The free-run mode of the runs' numbers, for a table's title: ``" (simulation free-run)"``
+    when they share one, else each run's; empty for metrics.csv files older than the column."""
+    modes = {f["run"].iloc[0]: str(f["free_run_mode"].iloc[0]) for f in frames if "free_run_mode" in f}
+    if not modes:
+        return ""
+    if len(set(modes.values())) == 1:
+        return f" ({next(iter(modes.values()))} free-run)"
+    return " (free-run: " + "; ".join(f"{run} {mode}" for run, mode in modes.items()) + ")"
+
+
 def comparison_report(frames: list[pd.DataFrame], metric: str = "rmse", modes: list[str] | None = None,
                       sortie: str = "all") -> tuple[str, pd.DataFrame]:
     """The markdown report (one table per mode, one_step first) and the same tables as one frame
@@ -173,7 +184,8 @@ def comparison_report(frames: list[pd.DataFrame], metric: str = "rmse", modes: l
         for w in caught:  # anything not ours goes on to whoever listens
             if not issubclass(w.category, ComparisonWarning):
                 warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-        sections.append(render_markdown(table, f"## {mode} — {METRIC_TITLES[metric]}, {where}", notes))
+        sections.append(render_markdown(table, f"## {mode} — {METRIC_TITLES[metric]}, {where}"
+                                        + (free_run_modes(frames) if mode != "one_step" else ""), notes))
         tables.append(table.reset_index().assign(mode=mode, metric=metric))
     long = pd.concat(tables, ignore_index=True)
     long = long[["mode", "metric", *[c for c in long.columns if c not in ("mode", "metric")]]]

@@ -43,8 +43,8 @@ from flexid.training.run import load_checkpoint
 
 log = logging.getLogger(__name__)
 
-METRIC_COLUMNS = ["run", "model", "window", "channel_set", "predictor", "mode", "sortie", "held_out", "channel", "n", "rmse",
-                  "nrmse", "r2", "fit_pct", "max_abs_error", "noise_sigma", "rmse_over_sigma",
+METRIC_COLUMNS = ["run", "model", "window", "channel_set", "free_run_mode", "predictor", "mode", "sortie", "held_out",
+                  "channel", "n", "rmse", "nrmse", "r2", "fit_pct", "max_abs_error", "noise_sigma", "rmse_over_sigma",
                   "skill_vs_persistence", "skill_vs_arx"]
 
 
@@ -84,6 +84,9 @@ class Evaluation:
     by_maneuver: pd.DataFrame = field(default_factory=pd.DataFrame)  # MANEUVER_COLUMNS; empty: no sortie says
     traces: dict[tuple[str, str], dict[str, Any]] = field(default_factory=dict)  # (mode, sortie) -> arrays to plot
     notes: list[str] = field(default_factory=list)
+    free_run_mode: str = "wing-aided"  # ChannelSet.free_run_mode of the run's channel set
+    measured_responses: tuple[str, ...] = ()  # non-control inputs free-run keeps measured
+    scored: tuple[str, ...] = ()  # the outputs every mean is over (empty: all)
 
 
 # ---- the run ---------------------------------------------------------------------------------------
@@ -173,10 +176,11 @@ MANEUVER_COLUMNS = ["mode", "predictor", "maneuver", "n", "nrmse"]
 
 
 def maneuver_errors(measured: np.ndarray, predicted: dict[str, np.ndarray], labels: np.ndarray, wrapping,
-                    mode: str) -> list[dict]:
-    """Per maneuver kind and predictor: the mean NRMSE over the outputs of the samples flown in
-    it. Each output's RMSE is over the spread of all of the mode's samples (not the maneuver's
-    own, which a steady leg all but lacks), so the kinds compare on one scale."""
+                    mode: str, scored: np.ndarray | None = None) -> list[dict]:
+    """Per maneuver kind and predictor: the mean NRMSE over the (``scored``: all) outputs of the
+    samples flown in it. Each output's RMSE is over the spread of all of the mode's samples (not
+    the maneuver's own, which a steady leg all but lacks), so the kinds compare on one scale."""
+    scored = np.ones(measured.shape[1], dtype=bool) if scored is None else np.asarray(scored, dtype=bool)
     spread = (deviations(measured, wrapping) ** 2).mean(axis=0)
     rows = []
     for kind in sorted(set(labels), key=lambda k: (k != STEADY, k)):
@@ -186,7 +190,7 @@ def maneuver_errors(measured: np.ndarray, predicted: dict[str, np.ndarray], labe
             with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
                 nrmse = np.sqrt(np.mean(error ** 2, axis=0) / spread)
             rows.append({"mode": mode, "predictor": name, "maneuver": kind, "n": int(mine.sum()),
-                         "nrmse": float(np.mean(nrmse))})
+                         "nrmse": float(np.mean(nrmse[scored]))})
     return rows
 
 
@@ -382,8 +386,10 @@ def _plans(sortie: HeldOutSortie, window: int, horizon: int, fs_hz: float, cfg: 
 # ---- scoring ----------------------------------------------------------------------------------------------
 
 def score_predictions(measured: np.ndarray, predicted: dict[str, np.ndarray], outputs, wrapping,
-                      sigma: np.ndarray, keys: dict) -> list[dict]:
-    """Metric rows of every predictor on the same samples, with skills against the baselines."""
+                      sigma: np.ndarray, keys: dict, scored: np.ndarray | None = None) -> list[dict]:
+    """Metric rows of every predictor on the same samples, with skills against the baselines;
+    the ``mean`` row over the ``scored`` outputs (a mask; None: all)."""
+    scored = np.ones(len(outputs), dtype=bool) if scored is None else np.asarray(scored, dtype=bool)
     tables = {name: channel_metrics(measured, p, outputs, wrapping) for name, p in predicted.items()}
     spread = (deviations(measured, wrapping) ** 2).mean(axis=0) if len(measured) else np.full(len(outputs), np.nan)
     rows = []
@@ -393,7 +399,7 @@ def score_predictions(measured: np.ndarray, predicted: dict[str, np.ndarray], ou
         with np.errstate(divide="ignore", invalid="ignore"):
             table["rmse_over_sigma"] = table["rmse"] / sigma
             normalised_mse = (table["mse"] / spread).to_numpy()
-        mean = channel_mean(table)
+        mean = channel_mean(table[scored])
         mean.update(noise_sigma=np.nan, rmse_over_sigma=np.nan)
         for reference, column in (("persistence", "skill_vs_persistence"), ("linear_arx", "skill_vs_arx")):
             if reference in tables and reference != name:
@@ -402,7 +408,8 @@ def score_predictions(measured: np.ndarray, predicted: dict[str, np.ndarray], ou
                     reference_nmse = (tables[reference]["mse"] / spread).to_numpy()
                 # The mean row's skill: on the channels' mean normalised MSE, so one channel with a
                 # near-exact reference cannot dominate it.
-                mean[column] = float(skill(_mean_finite_or_nan(normalised_mse), _mean_finite_or_nan(reference_nmse)))
+                mean[column] = float(skill(_mean_finite_or_nan(normalised_mse[scored]),
+                                           _mean_finite_or_nan(reference_nmse[scored])))
             else:
                 table[column] = np.nan
                 mean[column] = np.nan
@@ -412,11 +419,14 @@ def score_predictions(measured: np.ndarray, predicted: dict[str, np.ndarray], ou
     return rows
 
 
-def one_step_noise_floor(metrics: pd.DataFrame) -> float:
+def one_step_noise_floor(metrics: pd.DataFrame, scored=None) -> float:
     """The pooled mean NRMSE of a one-step prediction whose RMSE is its output's noise σ on every
-    output (NaN where the sorties give no σ): the mark beside which one-step scores are read."""
+    (``scored``: named) output (NaN where the sorties give no σ): the mark beside which one-step
+    scores are read."""
     rows = metrics[(metrics["mode"] == "one_step") & (metrics.sortie == "all") & (metrics.channel != "mean")
                    & (metrics.predictor == metrics.predictor.iloc[0])]
+    if scored is not None:
+        rows = rows[rows.channel.isin(list(scored))]
     with np.errstate(divide="ignore", invalid="ignore"):
         floor = (rows.noise_sigma * rows.nrmse / rows.rmse).to_numpy()  # σ / std of the measured signal
     return float(floor.mean()) if len(floor) and np.isfinite(floor).all() else np.nan
@@ -437,8 +447,9 @@ def _pooled_sigma(sorties: list[HeldOutSortie], counts: list[int]) -> np.ndarray
 
 
 def _horizon_rows(trajectories: dict[str, np.ndarray], measured: np.ndarray, scale: np.ndarray, outputs, wrapping,
-                  keys: dict, fs_hz: float) -> list[dict]:
-    """RMSE at each free-run step over the trajectories, per channel and as mean NRMSE."""
+                  keys: dict, fs_hz: float, scored: np.ndarray) -> list[dict]:
+    """RMSE at each free-run step over the trajectories, per channel and as mean NRMSE over the
+    ``scored`` outputs."""
     rows = []
     wraps = np.asarray(wrapping, dtype=bool)
     for name, predicted in trajectories.items():
@@ -446,7 +457,7 @@ def _horizon_rows(trajectories: dict[str, np.ndarray], measured: np.ndarray, sca
         error[..., wraps] = np.remainder(error[..., wraps] + 180.0, 360.0) - 180.0
         with np.errstate(invalid="ignore"):
             rmse = np.sqrt(np.nanmean(error ** 2, axis=0))  # (steps, channels)
-            nrmse = np.nanmean(rmse / scale, axis=1)
+            nrmse = np.nanmean(rmse[:, scored] / scale[scored], axis=1)
         for k in range(rmse.shape[0]):
             base = {**keys, "predictor": name, "step": k + 1, "horizon_s": (k + 1) / fs_hz}
             rows.extend({**base, "channel": c, "rmse": float(v)} for c, v in zip(outputs, rmse[k]))
@@ -471,6 +482,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     window, horizon, fs_hz = int(info["sizes"]["window"]), int(run_data.get("horizon", 1)), float(info["fs_hz"])
     outputs = tuple(info["outputs"])
     wrapping = tuple(channels.spec(n).wraps for n in outputs)
+    scored = np.array([n in channels.scored for n in outputs])
     model_name = info["config"]["model"]["_target_"].rsplit(".", 1)[-1]
     run_name = run_dir.resolve().name
     notes = []
@@ -573,9 +585,10 @@ def evaluate(cfg: DictConfig) -> Evaluation:
                 if mode != "free_run_segment" and len(local):
                     scale = np.sqrt((deviations(sortie.measured, wrapping) ** 2).mean(axis=0))
                     horizon_rows += _horizon_rows(trajectories, np.where(valid[..., None], measured_3d, np.nan), scale,
-                                                  outputs, wrapping, {"mode": mode, "sortie": sortie.id}, fs_hz)
+                                                  outputs, wrapping, {"mode": mode, "sortie": sortie.id}, fs_hz,
+                                                  scored)
             keys = {"mode": mode, "sortie": sortie.id, "held_out": sortie.seen_in is None}
-            metric_rows += score_predictions(measured, predicted, outputs, wrapping, sortie.noise_sigma, keys)
+            metric_rows += score_predictions(measured, predicted, outputs, wrapping, sortie.noise_sigma, keys, scored)
             pooled["measured"].append(measured)
             pooled["labels"].append(maneuver_labels(time_s, sortie.maneuvers))
             for name, values in predicted.items():
@@ -587,18 +600,19 @@ def evaluate(cfg: DictConfig) -> Evaluation:
         all_measured = np.concatenate(pooled["measured"])
         all_predicted = {name: np.concatenate(v) for name, v in pooled["predicted"].items()}
         metric_rows += score_predictions(all_measured, all_predicted, outputs, wrapping,
-                                         _pooled_sigma(sorties, counts), keys)
+                                         _pooled_sigma(sorties, counts), keys, scored)
         if any(s.maneuvers for s in sorties):
             maneuver_rows += maneuver_errors(all_measured, all_predicted, np.concatenate(pooled["labels"]), wrapping,
-                                             mode)
+                                             mode, scored)
 
     metrics = pd.DataFrame(metric_rows)
     metrics.insert(0, "run", run_name)
     metrics.insert(1, "model", model_name)
     metrics.insert(2, "window", window)
     metrics.insert(3, "channel_set", channels.name)
+    metrics.insert(4, "free_run_mode", channels.free_run_mode)
     metrics = metrics[METRIC_COLUMNS]
-    floor = one_step_noise_floor(metrics)
+    floor = one_step_noise_floor(metrics, channels.scored)
     if np.isfinite(floor):
         notes.append(f"one-step noise floor: mean NRMSE {floor:.4g} for a predictor within its sensor noise σ on "
                      f"every output (RMSE/σ = 1), σ the sorties' white-noise σ: no predictor of the measured "
@@ -606,7 +620,8 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     horizon_frame = pd.DataFrame(horizon_rows)
     return Evaluation(run_dir, checkpoint, run_name, model_name, window, outputs, wrapping, fs_hz,
                       info["config"]["channels"], sorties, metrics, horizon_frame,
-                      pd.DataFrame(maneuver_rows, columns=MANEUVER_COLUMNS), traces, notes)
+                      pd.DataFrame(maneuver_rows, columns=MANEUVER_COLUMNS), traces, notes, channels.free_run_mode,
+                      channels.measured_responses, channels.scored)
 
 
 def _trace(sortie: HeldOutSortie, time_s, measured, predicted) -> dict[str, Any]:

@@ -105,11 +105,26 @@ def maneuver_table(by_maneuver: pd.DataFrame) -> str:
     return _table(header, rows)
 
 
+def free_run_mode_line(e: Evaluation) -> str:
+    """Which free-run mode every free-run number of the report comes from, and what drove it."""
+    if e.measured_responses:
+        shown = ", ".join(e.measured_responses[:6]) + (", …" if len(e.measured_responses) > 6 else "")
+        return (f"- free-run mode: **wing-aided**: {len(e.measured_responses)} measured response(s) ({shown}) drive "
+                f"free-run beside the controls; `channels.free_run_mode=simulation` predicts and feeds them back")
+    line = "- free-run mode: **simulation**: only the controls are measured; every other input is predicted and fed back"
+    extra = [n for n in e.outputs if e.scored and n not in e.scored]
+    if extra:
+        line += (f"; the {len(extra)} responses predicted for that ({extra[0]}, …) are scored per channel, and every "
+                 f"mean is over the {len(e.scored)} declared outputs")
+    return line
+
+
 def report_markdown(evaluation: Evaluation) -> str:
     e, metrics = evaluation, evaluation.metrics
     lines = [f"# Held-out evaluation: {e.run} ({e.model}, window {e.window})", "",
              f"- checkpoint: `{e.checkpoint}`",
              f"- outputs: {', '.join(e.outputs)}",
+             free_run_mode_line(e),
              "- held-out sorties: " + ", ".join(
                  f"{s.id} ({(len(s.time_s) / e.fs_hz) / 60:.1f} min, {len(s.segments)} segment(s))"
                  + (f" **LEAKED: in the run's {s.seen_in} split**" if s.seen_in else "") for s in e.sorties),

@@ -118,6 +118,7 @@ def replay(cfg: DictConfig, run_dir: Path) -> tuple[pd.DataFrame, list[SortieRep
     persistence = Persistence(normalizer, target_index) if -1 not in target_index else None
     splits = {s: datamodule.sortie_ids(s) for s in ("train", "validation")}
     rows, traces, pooled = [], [], {"measured": [], "predicted": {}, "normalised": {}}
+    scored = np.array([n in datamodule.channels.scored for n in outputs])
     switches: dict[str, dict[str, int]] = {}
     for sortie_id, ids in windows.groupby("sortie_id", sort=False).indices.items():
         if cfg.replay_seconds is not None:
@@ -143,7 +144,7 @@ def replay(cfg: DictConfig, run_dir: Path) -> tuple[pd.DataFrame, list[SortieRep
         sigma = _noise_sigma(datamodule, sortie_id, outputs)
         held_out = sortie_id not in splits["train"] and sortie_id not in splits["validation"]
         rows += score_predictions(measured, predicted, outputs, wrapping, sigma,
-                                  {"mode": "one_step", "sortie": sortie_id, "held_out": held_out})
+                                  {"mode": "one_step", "sortie": sortie_id, "held_out": held_out}, scored)
         pooled["measured"].append(measured)
         for name, values in predicted.items():
             pooled["predicted"].setdefault(name, []).append(values)
@@ -159,12 +160,13 @@ def replay(cfg: DictConfig, run_dir: Path) -> tuple[pd.DataFrame, list[SortieRep
     all_predicted = {n: np.concatenate(v) for n, v in pooled["predicted"].items()}
     rows += score_predictions(all_measured, all_predicted, outputs, wrapping,
                               np.full(len(outputs), np.nan),
-                              {"mode": "one_step", "sortie": "all", "held_out": all(r["held_out"] for r in rows)})
+                              {"mode": "one_step", "sortie": "all", "held_out": all(r["held_out"] for r in rows)}, scored)
     metrics = pd.DataFrame(rows)
     metrics.insert(0, "run", run_dir.resolve().name)
     metrics.insert(1, "model", type(prototype).__name__)
     metrics.insert(2, "window", window)
     metrics.insert(3, "channel_set", datamodule.channels.name)
+    metrics.insert(4, "free_run_mode", datamodule.channels.free_run_mode)
     steps = np.concatenate([t.step_seconds for t in traces])
     cpu = np.concatenate([t.step_cpu_seconds for t in traces])
     period = 1.0 / datamodule.fs_hz

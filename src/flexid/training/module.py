@@ -6,7 +6,8 @@ checkpoint holds weights and statistics together and predicts in physical units 
 
 Metric keys are ``stage/metric/channel``: ``train/loss``, ``val/loss``, ``val/rmse/q_dps``,
 ``val/rmse_norm/q_dps`` (one-step RMSE over the channel's training std; heading's std is the
-RMS of its wrapped deviation from its circular mean) and their mean over every output,
+RMS of its wrapped deviation from its circular mean) and their mean over the scored outputs
+(every output, bar the wing responses a simulation-mode channel set adds),
 ``val/rmse_norm/mean``. Each validation epoch also free-runs the validation sorties
 (``validation``: 1 s and 5 s by default) and logs ``val/rmse_norm_free_run_5s/mean`` and the
 like, so model selection can use what models are judged on. Heading errors are wrapped to ±180°
@@ -147,13 +148,14 @@ class IdentificationModule(L.LightningModule):
         if self.trainer.world_size > 1:  # exact pooled RMSE over all ranks
             sq, n = self.all_gather(sq).sum(0), self.all_gather(n).sum()
         rmse = torch.sqrt(sq / n)
-        scales = self._output_scales()
+        scales, scored = self._output_scales(), self._scored()
         normalised = []
         for name, value, scale in zip(self.outputs, rmse, scales):
             self.log(f"{stage}/rmse/{name}", value.float(), rank_zero_only=True)
             if scale is not None:
-                normalised.append(value / scale)
-                self.log(f"{stage}/rmse_norm/{name}", normalised[-1].float(), rank_zero_only=True)
+                self.log(f"{stage}/rmse_norm/{name}", (value / scale).float(), rank_zero_only=True)
+                if name in scored:
+                    normalised.append(value / scale)
         if normalised:
             self.log(f"{stage}/rmse_norm/mean", torch.stack(normalised).mean().float(),
                      prog_bar=stage == "val", rank_zero_only=True)
@@ -164,12 +166,25 @@ class IdentificationModule(L.LightningModule):
         std = (self.hparams.get("run_info") or {}).get("output_std") or {}
         return [std.get(name) for name in self.outputs]
 
+    def _scored(self) -> set[str]:
+        """The outputs the ``mean`` metrics are over (``run_info``'s ``scored``; all by default)."""
+        return set((self.hparams.get("run_info") or {}).get("scored") or self.outputs)
+
     @property
     def feedback(self) -> Feedback:
         """How predictions re-enter the inputs (built once the normalizer holds its statistics)."""
         if self._feedback is None:
             self._feedback = Feedback.of(self.normalizer, self.wrapping)
         return self._feedback
+
+    def _fed_weights(self) -> torch.Tensor | None:
+        """Per fed-back column, its weight in the rollout loss: 1 for a scored output's columns,
+        ``loss.response_weight`` for the others; None where all weigh 1."""
+        if self.loss.response_weight == 1 or self._scored() >= set(self.outputs):
+            return None
+        columns = [self.loss.response_weight if name not in self._scored() else 1.0
+                   for name, wraps in zip(self.outputs, self.wrapping) for _ in range(2 if wraps else 1)]
+        return torch.tensor(columns, device=self.device)[self.feedback.fed_targets.to(self.device)]
 
     def _multi_step(self, batch) -> torch.Tensor:
         """A training step of ``loss=simulation`` (a rollout) or ``loss=sequence`` (teacher forced)."""
@@ -178,7 +193,7 @@ class IdentificationModule(L.LightningModule):
             loss, first = sequence_error(self.model, x, self.window, self.normalizer, self.feedback)
         else:
             steps = self.loss.steps(self.current_epoch, x.shape[1] - self.window)
-            loss, first = simulation_error(self.model, x, self.window, steps, self.feedback)
+            loss, first = simulation_error(self.model, x, self.window, steps, self.feedback, self._fed_weights())
             if self.loss.one_step_weight:
                 loss = loss + self.loss.one_step_weight * nn.functional.mse_loss(first, y)
             self.log("train/rollout_steps", float(steps), on_step=False, on_epoch=True, batch_size=x.shape[0])
@@ -245,7 +260,7 @@ class IdentificationModule(L.LightningModule):
     def free_run_rmse_norm(self, rows: torch.Tensor, measured: torch.Tensor, starts: np.ndarray,
                            steps: np.ndarray | int) -> dict[str, float]:
         """Free-run RMSE of each output over the trajectories from ``starts`` (``steps`` each),
-        over the output's training std, and their ``mean`` over the outputs that have one; a
+        over the output's training std, and their ``mean`` over the scored outputs that have one; a
         diverged trajectory counts as an infinite error. An
         LSTM carries its state from row to row (one step per prediction), as it is trained with
         a simulation loss and as flexid-evaluate runs it where its check allows."""
@@ -263,7 +278,8 @@ class IdentificationModule(L.LightningModule):
         scales = torch.tensor([s if s else float("nan") for s in self._output_scales()], dtype=torch.float64)
         rmse_norm = torch.sqrt((error ** 2).sum(dim=(0, 1)) / scored.sum(dim=(0, 1))) / scales
         result = {name: float(v) for name, v in zip(self.outputs, rmse_norm)}
-        result["mean"] = float(rmse_norm[~torch.isnan(rmse_norm)].mean())
+        headline = torch.tensor([name in self._scored() for name in self.outputs])
+        result["mean"] = float(rmse_norm[headline & ~torch.isnan(rmse_norm)].mean())
         return result
 
     @torch.no_grad()

@@ -73,6 +73,13 @@ class Feedback:
         fed_pairs = [(position[s], position[s + 1]) for s in sines if s in position and s + 1 in position]
         self.fed_sines = torch.as_tensor([a for a, _ in fed_pairs], dtype=torch.long)
         self.fed_cosines = torch.as_tensor([b for _, b in fed_pairs], dtype=torch.long)
+        self._fed_pairs = torch.cat([self.fed_sines, self.fed_cosines])
+        # absolute()'s terms, gathered once: a rollout calls it every step, where each small
+        # tensor operation's overhead, not its arithmetic, is the cost
+        self._increment = normalizer.target_mode == "increment"
+        source = normalizer.target_source
+        self._source = source
+        self._source_std, self._source_mean = normalizer.feature_std[source], normalizer.feature_mean[source]
 
     @classmethod
     def of(cls, normalizer: Normalizer, wrapping: Sequence[bool]) -> "Feedback":
@@ -88,7 +95,10 @@ class Feedback:
     def absolute(self, last_row: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """Physical targets (sin, cos pairs kept) from normalised predictions ``y``; ``last_row``
         is the window's last normalised row (increment mode adds its state)."""
-        return self.normalizer.absolute_targets(last_row[:, None, :], y)
+        absolute = y * self.normalizer.target_std + self.normalizer.target_mean
+        if self._increment:  # Normalizer.absolute_targets, without its general indexing
+            absolute = absolute + (last_row.index_select(-1, self._source) * self._source_std + self._source_mean)
+        return absolute
 
     def outputs(self, absolute: torch.Tensor) -> torch.Tensor:
         """One column per output, heading in degrees; any leading dimensions."""
@@ -99,13 +109,11 @@ class Feedback:
         """The normalised state columns a prediction puts into the next row, ``(batch, n_fed)``
         in the order of ``fed_features``; (sin, cos) pairs on the unit circle first. Out of
         place, so autograd runs through it."""
-        states = absolute[:, self.fed_targets]
+        states = absolute.index_select(1, self.fed_targets)
         if len(self.fed_sines):
-            radius = torch.hypot(states[:, self.fed_sines], states[:, self.fed_cosines]).clamp_min(1e-12)
-            scale = torch.ones_like(states)
-            scale[:, self.fed_sines] = radius
-            scale[:, self.fed_cosines] = radius
-            states = states / scale
+            sines, cosines = states.index_select(1, self.fed_sines), states.index_select(1, self.fed_cosines)
+            radius = torch.hypot(sines, cosines).clamp_min(1e-12)
+            states = states.index_copy(1, self._fed_pairs, torch.cat([sines / radius, cosines / radius], dim=1))
         return (states - self.fed_mean) / self.fed_std
 
     def next_row(self, measured_row: torch.Tensor, absolute: torch.Tensor) -> torch.Tensor:
@@ -126,7 +134,10 @@ class WindowStepper:
         return self.predictor(self.windows)
 
     def push(self, row: torch.Tensor) -> None:
-        self.windows = torch.cat([self.windows[:, 1:], row[:, None]], dim=1)
+        if self.windows.shape[1] == 1:  # a one-row window is the row itself
+            self.windows = row[:, None]
+        else:
+            self.windows = torch.cat([self.windows[:, 1:], row[:, None]], dim=1)
 
 
 class LSTMPipeline:
@@ -281,11 +292,11 @@ def free_run(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, steps
     n_steps = int(steps.max()) if len(starts) else 0
     if n_steps == 0:
         return np.full((len(starts), 0, len(feedback.wrapping)), np.nan)
-    last_row_index = len(rows) - 1
-    next_rows = starts + window
-    # Finished trajectories read a clamped row: their further predictions are dropped.
+    # Row landed on at each step, (steps, trajectories): finished trajectories read a clamped row,
+    # and their further predictions are dropped.
+    landed = torch.clamp(starts[None, :] + window + torch.arange(n_steps)[:, None], max=len(rows) - 1)
     _, absolute = rollout(stepper_for(predictor, window), feedback, windows_at(rows, starts, window),
-                          lambda k: rows.index_select(0, torch.clamp(next_rows + k, max=last_row_index)), n_steps)
+                          lambda k: rows.index_select(0, landed[k]), n_steps)
     out = feedback.outputs(absolute.transpose(0, 1))
     ended = torch.arange(n_steps)[None, :] >= torch.as_tensor(steps)[:, None]
     out[ended] = float("nan")
@@ -305,12 +316,15 @@ class SimulationLoss:
     horizon from the first epoch), so the model first learns the step, then to stay on course.
     ``one_step_weight`` adds that much of the one-step loss (``loss=one_step``'s: the first
     prediction's MSE in normalised targets, where a one-step error is not drowned by the
-    rollout's later ones).
+    rollout's later ones). ``response_weight``: the weight in the rollout's loss of the outputs
+    outside the headline ones (the wing responses a simulation-mode channel set adds, which are
+    predicted and fed back), the others weighing 1.
     """
 
     horizon_s: float = 2.0
     curriculum_epochs: int = 4
     one_step_weight: float = 0.0
+    response_weight: float = 1.0
 
     def __post_init__(self):
         if isinstance(self.horizon_s, bool) or not isinstance(self.horizon_s, (int, float)) or self.horizon_s <= 0:
@@ -321,6 +335,9 @@ class SimulationLoss:
         if isinstance(self.one_step_weight, bool) or not isinstance(self.one_step_weight, (int, float)) \
                 or not self.one_step_weight >= 0:
             raise ConfigError(f"loss.one_step_weight must be a number >= 0, got {self.one_step_weight!r}")
+        if isinstance(self.response_weight, bool) or not isinstance(self.response_weight, (int, float)) \
+                or not self.response_weight >= 0:
+            raise ConfigError(f"loss.response_weight must be a number >= 0, got {self.response_weight!r}")
 
     def steps(self, epoch: int, max_steps: int) -> int:
         """Rollout steps at ``epoch``: 1 at the first, ``max_steps`` from epoch
@@ -376,13 +393,17 @@ def training_stepper(model: nn.Module):
 
 
 def simulation_error(model: nn.Module, sequences: torch.Tensor, window: int, steps: int,
-                     feedback: Feedback) -> tuple[torch.Tensor, torch.Tensor]:
+                     feedback: Feedback, weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """The simulation-error loss of ``sequences`` ``(batch, window + n, n_features)`` (a measured
     window, then the ``n >= steps`` rows a rollout lands on) over ``steps`` steps, and the
-    first step's normalised prediction ``(batch, n_targets)`` (the one-step prediction)."""
+    first step's normalised prediction ``(batch, n_targets)`` (the one-step prediction).
+    ``weights`` (one per fed-back column, ``feedback.fed_features`` order): the loss is their
+    weighted mean of the squared errors (None: the plain MSE)."""
     measured = sequences[:, window:window + steps]
     predictions, absolutes = rollout(training_stepper(model), feedback, sequences[:, :window],
                                      lambda k: measured[:, k], steps)
     fed = feedback.fed_states(absolutes.flatten(0, 1)).view(steps, len(sequences), -1)
     truth = measured[..., feedback.fed_features].transpose(0, 1)
-    return nn.functional.mse_loss(fed, truth), predictions[0]
+    if weights is None:
+        return nn.functional.mse_loss(fed, truth), predictions[0]
+    return ((fed - truth) ** 2 * weights).mean() / weights.mean(), predictions[0]

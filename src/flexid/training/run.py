@@ -207,6 +207,7 @@ def _train(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
         "feature_names": list(datamodule.feature_names),
         "target_names": list(datamodule.target_names),
         "outputs": list(channels.outputs),
+        "scored": list(channels.scored),
         "sizes": datamodule.sizes(),
         "target_mode": datamodule.target_mode,
         "output_std": datamodule.output_std(),
