@@ -21,6 +21,15 @@ class SortieFileError(FlexidError):
         super().__init__(message)
 
 
+class FlightLogError(FlexidError):
+    """A user's flight log (a PX4 ULog) that cannot be read: not one, or corrupted."""
+
+    def __init__(self, path, problem: str):
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
 class ConfigError(FlexidError):
     """A setting that cannot work, caught before any work starts."""
 

@@ -2,6 +2,7 @@
 
     flexid-data import FLIGHT.csv --mapping MAP.yaml [--rate HZ] [--out OUT.mcap] [--channels rigid]
     flexid-data inspect DIR_OR_FILE [--channels eolo] [--brief] [--json]
+    flexid-data inspect LOG.ulg [--json]                # a PX4 log's topics, fields, rates, spans
     flexid-data recover DAMAGED.mcap REPAIRED.mcap
 
 Bad input (any FlexidError) prints ``flexid-data: error: <message>`` and exits with 2.
@@ -31,6 +32,13 @@ def _import(args) -> int:
 
 def _inspect(args) -> int:
     from flexid.data.inspection import inspect_path, render_text, to_jsonable
+
+    if str(args.path).lower().endswith(".ulg"):  # a PX4 log: what it holds, to write a mapping from
+        from flexid.data.ulog import inspect_ulog, render_ulog, ulog_jsonable
+
+        summary = inspect_ulog(args.path)
+        print(json.dumps(ulog_jsonable(summary), indent=2) if args.json else render_ulog(summary), end="\n" if args.json else "")
+        return 0
 
     inspection = inspect_path(args.path, channel_set=args.channels)
     if args.json:
@@ -67,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("inspect", help="summarise sortie files: time base, gaps, channel health",
                             description="Summarise sortie files: time base, gaps, and per-channel "
                                         "statistics with dead / saturated / NaN flags.")
-    p.add_argument("path", metavar="DIR", help="a folder of *.mcap sortie files, or one file")
+    p.add_argument("path", metavar="DIR", help="a folder of *.mcap sortie files, one file, or a PX4 log (.ulg)")
     p.add_argument("--channels", metavar="SET", help="require and show this channel set's channels (eolo, rigid)")
     p.add_argument("--brief", action="store_true", help="per sortie, list only flagged channels")
     p.add_argument("--json", action="store_true", help="print the inspection as JSON")
