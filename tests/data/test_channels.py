@@ -1,6 +1,8 @@
 """Channel sets and feature assembly."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -127,3 +129,14 @@ def test_frame_missing_a_channel(eolo):
     frame = pd.DataFrame({c: [0.0] for c in eolo.channel_names if c != "eps2y_ue"})
     with pytest.raises(ChannelError, match="eps2y_ue"):
         eolo.features(frame)
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (Path(__file__).resolve().parents[2] / "conf" / "channels")
+                                        .glob("*.yaml")))
+def test_every_channel_set_builds_in_both_free_run_modes(name):
+    for mode in ("wing_aided", "simulation"):
+        channels = load_channel_set(name, overrides=[f"channels.free_run_mode={mode}"])
+        assert channels.name == name and set(channels.scored) <= set(channels.outputs)
+        assert set(channels.required) <= set(channels.channel_names)
+        if mode == "simulation":
+            assert channels.free_run_mode == "simulation"

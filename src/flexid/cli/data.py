@@ -1,8 +1,8 @@
 """``flexid-data``: import a user's log as a sortie file, inspect sortie files, recover damaged ones.
 
-    flexid-data import FLIGHT.csv --mapping MAP.yaml [--rate HZ] [--out OUT.mcap] [--channels rigid]
+    flexid-data import FLIGHT.csv|FLIGHT.ulg|FLIGHT.bin --mapping MAP.yaml [--rate HZ] [--out OUT.mcap] [--channels rigid]
     flexid-data inspect DIR_OR_FILE [--channels eolo] [--brief] [--json]
-    flexid-data inspect LOG.ulg [--json]                # a PX4 log's topics, fields, rates, spans
+    flexid-data inspect LOG.ulg|LOG.bin [--json]        # an autopilot log's topics, fields, rates, spans
     flexid-data recover DAMAGED.mcap REPAIRED.mcap
 
 Bad input (any FlexidError) prints ``flexid-data: error: <message>`` and exits with 2.
@@ -33,11 +33,11 @@ def _import(args) -> int:
 def _inspect(args) -> int:
     from flexid.data.inspection import inspect_path, render_text, to_jsonable
 
-    if str(args.path).lower().endswith(".ulg"):  # a PX4 log: what it holds, to write a mapping from
-        from flexid.data.ulog import inspect_ulog, render_ulog, ulog_jsonable
+    if str(args.path).lower().endswith((".ulg", ".bin")):  # an autopilot's log: what it holds, for a mapping
+        from flexid.data.flight_logs import inspect_log, render_summary, summary_jsonable
 
-        summary = inspect_ulog(args.path)
-        print(json.dumps(ulog_jsonable(summary), indent=2) if args.json else render_ulog(summary), end="\n" if args.json else "")
+        summary = inspect_log(args.path)
+        sys.stdout.write(json.dumps(summary_jsonable(summary), indent=2) + "\n" if args.json else render_summary(summary))
         return 0
 
     inspection = inspect_path(args.path, channel_set=args.channels)
@@ -59,10 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, description="Import, inspect and recover flexid sortie files.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = commands.add_parser("import", help="turn a CSV/Parquet log into a sortie file",
-                            description="Turn a CSV/Parquet log into a sortie file through a mapping YAML "
-                                        "(docs/import.md).")
-    p.add_argument("log", metavar="FILE", help="the log: .csv (optionally compressed) or .parquet")
+    p = commands.add_parser("import", help="turn a CSV, Parquet, PX4 or ArduPilot log into a sortie file",
+                            description="Turn a CSV/Parquet log, PX4 ULog or ArduPilot DataFlash log into a sortie "
+                                        "file through a mapping YAML (docs/import.md).")
+    p.add_argument("log", metavar="FILE",
+                   help="the log: .csv (optionally compressed), .parquet, .ulg (PX4) or .bin (ArduPilot)")
     p.add_argument("--mapping", required=True, metavar="MAP.yaml", help="columns -> canonical channels and units")
     p.add_argument("--rate", type=float, metavar="HZ",
                    help="resample onto a uniform grid at HZ (controls held, the rest interpolated); "
@@ -75,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("inspect", help="summarise sortie files: time base, gaps, channel health",
                             description="Summarise sortie files: time base, gaps, and per-channel "
                                         "statistics with dead / saturated / NaN flags.")
-    p.add_argument("path", metavar="DIR", help="a folder of *.mcap sortie files, one file, or a PX4 log (.ulg)")
+    p.add_argument("path", metavar="DIR", help="a folder of *.mcap sortie files, one file, or an autopilot log (.ulg, .bin)")
     p.add_argument("--channels", metavar="SET", help="require and show this channel set's channels (eolo, rigid)")
     p.add_argument("--brief", action="store_true", help="per sortie, list only flagged channels")
     p.add_argument("--json", action="store_true", help="print the inspection as JSON")

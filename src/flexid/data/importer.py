@@ -1,4 +1,4 @@
-"""Import a user's own flight log (CSV or Parquet) as a flexid sortie.
+"""Import a user's own flight log (CSV, Parquet, PX4 ULog, ArduPilot DataFlash) as a flexid sortie.
 
 A *mapping* YAML says which source column feeds which canonical channel (SPEC §1) and in what
 unit; the importer renames, converts units, checks that every channel group it claims is
@@ -21,7 +21,11 @@ worked example)::
     metadata: {mass_kg: 8.87}                # copied into the sortie's metadata
 
 Each value becomes ``canonical = convert(raw, unit) * scale + offset``; wrapping channels
-(heading) are then wrapped into (-180, 180].
+(heading) are then wrapped into (-180, 180]. A PX4 ULog (``.ulg``, :mod:`flexid.data.ulog`) maps
+``column: topic.field`` (``topic[multi_id].field`` for another instance), needs no ``time`` (each
+topic has its own timestamps, so ``rate_hz`` is required once the fields span several topics),
+and may ``convert`` an attitude quaternion to an Euler angle; an ArduPilot DataFlash log (``.bin``,
+:mod:`flexid.data.dataflash`) the same way, ``column: MSG.Field`` or ``MSG[instance].Field``.
 
 Time base:
 
@@ -32,7 +36,8 @@ Time base:
   grid: zero-order hold for the ``controls`` group (a servo command is a staircase; linear
   interpolation would invent a ramp ahead of the step), linear interpolation for the rest.
   A grid point that falls inside a channel's dropout (no sample for more than ``GAP_FACTOR`` ×
-  that channel's own median period) is dropped, never filled, so the dropout stays a gap.
+  that channel's own long step, :func:`dropout_threshold`) is dropped, never filled, so the
+  dropout stays a gap.
 """
 from __future__ import annotations
 
@@ -67,7 +72,8 @@ HOLD_GROUPS = ("controls",)
 RESERVED_METADATA = ("fs_hz", "resampled", "source", "aircraft", "date", "sortie_id", "start_time_ns",
                      "format_version")
 
-LOG_SUFFIXES = {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}
+LOG_SUFFIXES = {".csv": "csv", ".parquet": "parquet", ".pq": "parquet", ".ulg": "ulog", ".bin": "dataflash"}
+FLIGHT_LOGS = ("ulog", "dataflash")  # topic.field mappings (flexid.data.flight_logs)
 
 
 # --------------------------------------------------------------------------------------------
@@ -145,15 +151,16 @@ def unit_factor(unit: str, canonical: str, channel: str) -> float:
 class ChannelMapping:
     """Where one canonical channel comes from: ``canonical = convert(column, unit) * scale + offset``."""
 
-    column: str = MISSING
+    column: str = MISSING  # a PX4 ULog's: topic.field or topic[multi_id].field
     unit: str = MISSING
     scale: float = 1.0  # after unit conversion; -1.0 flips a sign convention to SPEC §1
     offset: float = 0.0  # after scaling, in the channel's canonical unit
+    convert: Optional[str] = None  # ULog only: roll/pitch/yaw_from_quaternion of column's q[0..3]
 
 
 @dataclass
 class TimeMapping:
-    column: str = MISSING
+    column: Optional[str] = None  # required for CSV and Parquet; a ULog's topics carry their own
     unit: str = "s"  # s | ms | us | ns; ignored for a datetime column
 
 
@@ -216,7 +223,8 @@ def load_mapping(path: str | Path) -> ImportMapping:
     try:
         raw = OmegaConf.load(path)
     except Exception as e:  # yaml's scanner/parser errors carry the line
-        hint = " (quote the unit: \"%\", or write pct)" if "'%'" in str(e) else ""
+        hint = (" (quote the unit: \"%\", or write pct)" if "'%'" in str(e) else
+                " (quote a field with brackets: column: \"vehicle_attitude.q[0]\")" if "'['" in str(e) else "")
         raise ConfigError(f"{path}: not valid YAML: {' '.join(str(e).split())}{hint}") from None
     if not isinstance(raw, type(OmegaConf.create({}))):
         raise ConfigError(f"{path}: expected a mapping with 'time' and 'channels' at the top level")
@@ -234,7 +242,7 @@ def _log_format(path: Path) -> str:
         return "csv"
     fmt = LOG_SUFFIXES.get(path.suffix.lower())
     if fmt is None:
-        raise SortieFileError(path, f"cannot import a '{path.suffix}' file", "expected .csv or .parquet")
+        raise SortieFileError(path, f"cannot import a '{path.suffix}' file", "expected .csv, .parquet, .ulg or .bin")
     return fmt
 
 
@@ -394,6 +402,14 @@ class Resampled:
     spans_s: dict[str, tuple[float, float]] = field(default_factory=dict)  # channel -> first, last sample
 
 
+def dropout_threshold(steps: np.ndarray) -> float:
+    """The step between a channel's samples beyond which it is a dropout: ``GAP_FACTOR`` times
+    its 90th-percentile step. Not the median: an autopilot publishes many topics at a period that
+    jitters between two values (PX4: every 2.4 or 4.9 ms), and every long step of that rhythm
+    would be a dropout of the median's."""
+    return GAP_FACTOR * float(np.percentile(steps, 90))
+
+
 def resample(
     time_s: np.ndarray,
     values: dict[str, np.ndarray],
@@ -408,8 +424,8 @@ def resample(
     the others are interpolated linearly, those in ``wraps`` (degrees) through their unwrapped
     series so a heading crossing ±180° does not sweep through 0. The grid runs over the time
     every channel covers, from the latest first sample, in steps of ``1 / rate_hz``. Grid points
-    inside a channel's dropout (a step between its samples longer than ``GAP_FACTOR`` times its
-    median step) are dropped, for every channel, so the dropout becomes a gap.
+    inside a channel's dropout (a step between its samples longer than its
+    :func:`dropout_threshold`) are dropped, for every channel, so the dropout becomes a gap.
     Raises ValueError for a channel with fewer than two samples or channels that never overlap.
     """
     samples = {}
@@ -436,7 +452,7 @@ def resample(
         rates[name] = _round_rate(1.0 / period)
         k = np.searchsorted(t_c, grid + tol, side="right") - 1  # last sample at or before g
         on_sample = np.abs(t_c[k] - grid) <= tol
-        hole = step > GAP_FACTOR * period
+        hole = step > dropout_threshold(step)
         inside = ~on_sample & hole[np.minimum(k, len(step) - 1)] & (k < len(step))
         keep &= ~inside
         if hole.any():
@@ -552,14 +568,27 @@ def import_log(
     except ConfigError as e:
         raise ConfigError(f"{source}: {e}") from None
 
-    columns = [mapping.time.column] + [mapping.channels[n].column for n in names]
-    log = read_log(log_path, columns)
-    time_s, start_ns = time_seconds(log[mapping.time.column], time_unit, log_path)
-    offset = _row_offset(log_path)
+    fmt = _log_format(log_path)
+    if fmt in FLIGHT_LOGS:
+        time_s, start_ns, raw, clocks = _read_flight_log(log_path, mapping, names, source)
+        if rate_hz is None and clocks > 1:
+            raise ConfigError(f"{log_path}: the mapped fields come from {clocks} topics, each on its own clock; "
+                              f"pass --rate HZ to resample them onto one grid")
+    else:
+        converted = [n for n in names if mapping.channels[n].convert]
+        if converted:
+            raise ConfigError(f"{source}: channel '{converted[0]}': 'convert' reads a flight log's quaternion "
+                              f"fields; a {fmt} log maps each channel to one column")
+        if not mapping.time.column:
+            raise ConfigError(f"{source}: 'time.column' is required for a {fmt} log")
+        log = read_log(log_path, [mapping.time.column] + [mapping.channels[n].column for n in names])
+        time_s, start_ns = time_seconds(log[mapping.time.column], time_unit, log_path)
+        offset = _row_offset(log_path)
+        raw = {n: _numeric(log[mapping.channels[n].column], log_path, offset) for n in names}
     values = {}
     for name in names:
         m = mapping.channels[name]
-        v = _numeric(log[m.column], log_path, offset) * (factors[name] * m.scale) + m.offset
+        v = raw[name] * (factors[name] * m.scale) + m.offset
         values[name] = wrap_deg(v) if lookup.spec(name).wraps else v  # NaN stays NaN
 
     metadata: dict[str, Any] = {}
@@ -571,8 +600,10 @@ def import_log(
     metadata["source"] = {
         "file": log_path.name,
         **({"mapping": Path(source).name} if source != "mapping" else {}),
-        "time": {"column": mapping.time.column, "unit": time_unit},
-        "columns": {n: mapping.channels[n].column for n in names},
+        "time": ({"column": mapping.time.column, "unit": time_unit} if fmt not in FLIGHT_LOGS
+                 else {fmt: "each topic's own timestamp, µs from the log's start"}),
+        "columns": {n: mapping.channels[n].column + (f" ({mapping.channels[n].convert})"
+                                                     if mapping.channels[n].convert else "") for n in names},
         "units": {n: mapping.channels[n].unit for n in names},
     }
 
@@ -605,6 +636,26 @@ def import_log(
     frame = pd.DataFrame(frame_values, index=pd.Index(index, name="time_s"), columns=names)
     attachments = {"import_mapping.yaml": mapping_text} if mapping_text is not None else {}
     return Sortie(id=mapping.sortie_id or log_path.stem, metadata=metadata, frame=frame, attachments=attachments)
+
+
+def _read_flight_log(log_path: Path, mapping: ImportMapping, names: list[str], source: str):
+    """A PX4 ULog's or ArduPilot DataFlash log's mapped fields on one time axis, as a multi-rate
+    CSV has them: the union of their topics' timestamps (seconds from the log's start), each
+    channel NaN where its topic has no sample. Returns the axis, the start in ns, the raw values
+    and how many topic instances (clocks) they come from."""
+    from flexid.data.flight_logs import FieldReference, read_fields
+
+    references = {n: FieldReference.parse(mapping.channels[n].column, mapping.channels[n].convert, source, n)
+                  for n in names}
+    times, values, start_us = read_fields(log_path, references)
+    axis = np.unique(np.concatenate(list(times.values())))
+    raw = {}
+    for name in names:
+        column = np.full(len(axis), np.nan)
+        column[np.searchsorted(axis, times[name])] = values[name]  # a repeated timestamp: its last sample
+        raw[name] = column
+    clocks = len({(r.topic, r.instance) for r in references.values()})
+    return axis, start_us * 1000, raw, clocks
 
 
 def _uniform(time_s, values, mapping: ImportMapping, log_path: Path):
