@@ -78,6 +78,16 @@ def test_bad_dataflash_input_is_a_one_line_error_naming_the_closest_names(tmp_pa
             warnings.simplefilter("ignore", SortieWarning)
             with pytest.raises(FlightLogError, match=expected):
                 import_log(tmp_path / "log.bin", tmp_path / "map.yaml", rate_hz=50.0)
+    # a corrupted FMT whose length disagrees with its format: one line, not a screenful per message
+    damaged = bytearray((tmp_path / "log.bin").read_bytes())
+    damaged[3 * 89 + 4] = 20  # the fourth FMT (ATT): its length byte
+    (tmp_path / "fmt.bin").write_bytes(bytes(damaged))
+    failed = subprocess.run([str(BIN / "flexid-data"), "inspect", str(tmp_path / "fmt.bin")], capture_output=True,
+                            text=True)
+    assert failed.returncode == 2 and failed.stdout == ""
+    assert failed.stderr.strip().splitlines() == [
+        f"flexid-data: error: {tmp_path / 'fmt.bin'}: message type 'ATT': its FMT says 17 payload bytes but its "
+        f"format 'Qccc' packs 14"]
     (tmp_path / "noise.bin").write_bytes(np.random.default_rng(0).bytes(5000))
     failed = subprocess.run([str(BIN / "flexid-data"), "inspect", str(tmp_path / "noise.bin")], capture_output=True,
                             text=True)

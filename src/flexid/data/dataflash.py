@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import re
+import sys
 import tempfile
 import warnings
 from pathlib import Path
@@ -43,18 +44,24 @@ def read_dataflash(path: str | Path):
     with open(path, "rb") as f:
         if f.read(3) != MAGIC:
             raise FlightLogError(path, "not an ArduPilot DataFlash log (it does not begin with an FMT message)")
-    # The indexer reports each bad byte on the C-level stderr: count those lines instead of
-    # letting a corrupted log flood the terminal.
+    # The reader reports each bad byte and each message it cannot unpack on the C-level stderr
+    # and stdout: count the bad headers instead of letting a corrupted log flood the terminal.
+    sys.stdout.flush()
+    sys.stderr.flush()
     with tempfile.TemporaryFile() as captured:
-        saved = os.dup(2)
+        saved = [os.dup(1), os.dup(2)]
+        os.dup2(captured.fileno(), 1)
         os.dup2(captured.fileno(), 2)
         try:
             log = DFReader.DFReader_binary(str(path))
         except Exception as error:  # the reader's own exceptions are plain Exceptions
             raise FlightLogError(path, f"corrupted ArduPilot DataFlash log ({error})") from None
         finally:
-            os.dup2(saved, 2)
-            os.close(saved)
+            sys.stdout.flush()
+            sys.stderr.flush()
+            for fd, copy in zip((1, 2), saved):
+                os.dup2(copy, fd)
+                os.close(copy)
         captured.seek(0)
         skipped = sum(1 for line in captured.read().decode(errors="replace").splitlines() if "bad header" in line)
     return log, skipped
@@ -75,6 +82,9 @@ def message_columns(log, mtype: int) -> tuple[dict[str, np.ndarray], bool]:
     whole = offsets + fmt.len <= log.data_len
     offsets = offsets[whole]
     dtype = _dtype(fmt)
+    if dtype.itemsize != fmt.len - 3:  # a corrupted FMT: its format and its length disagree
+        raise FlightLogError(log.filehandle.name, f"message type '{fmt.name}': its FMT says {fmt.len - 3} payload "
+                                                  f"bytes but its format '{fmt.format}' packs {dtype.itemsize}")
     data = np.frombuffer(log.data_map, dtype=np.uint8)
     payload = data[offsets[:, None] + 3 + np.arange(dtype.itemsize)]
     records = payload.view(dtype).ravel()

@@ -189,9 +189,6 @@ class FieldReference:
     def fields(self) -> list[str]:
         return [f"{self.field}[{i}]" for i in range(4)] if self.convert else [self.field]
 
-    def __str__(self) -> str:
-        return f"{self.topic}[{self.instance}].{self.field}" if self.instance else f"{self.topic}.{self.field}"
-
 
 def closest(name: str, known, what: str) -> str:
     """A hint for a misspelt name: the closest known ones, else the first of them."""
