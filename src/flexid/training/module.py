@@ -65,6 +65,7 @@ class IdentificationModule(L.LightningModule):
         super().__init__()
         self.window, self.loss, self.validation = int(window), loss, validation
         self._feedback: Feedback | None = None
+        self._loss_weights: dict[torch.device, torch.Tensor | None] = {}  # _fed_weights, per device
         self._validation_rows = None
         self.levenberg_marquardt = levenberg_marquardt
         self.automatic_optimization = levenberg_marquardt is None
@@ -179,12 +180,15 @@ class IdentificationModule(L.LightningModule):
 
     def _fed_weights(self) -> torch.Tensor | None:
         """Per fed-back column, its weight in the rollout loss: 1 for a scored output's columns,
-        ``loss.response_weight`` for the others; None where all weigh 1."""
-        if self.loss.response_weight == 1 or self._scored() >= set(self.outputs):
-            return None
-        columns = [self.loss.response_weight if name not in self._scored() else 1.0
-                   for name, wraps in zip(self.outputs, self.wrapping) for _ in range(2 if wraps else 1)]
-        return torch.tensor(columns, device=self.device)[self.feedback.fed_targets.to(self.device)]
+        ``loss.response_weight`` for the others; None where all weigh 1. Built once per device."""
+        if self.device not in self._loss_weights:
+            scored, weights = self._scored(), None
+            if self.loss.response_weight != 1 and not scored >= set(self.outputs):
+                columns = [1.0 if name in scored else self.loss.response_weight
+                           for name, wraps in zip(self.outputs, self.wrapping) for _ in range(2 if wraps else 1)]
+                weights = torch.tensor(columns, device=self.device)[self.feedback.fed_targets.to(self.device)]
+            self._loss_weights[self.device] = weights
+        return self._loss_weights[self.device]
 
     def _multi_step(self, batch) -> torch.Tensor:
         """A training step of ``loss=simulation`` (a rollout) or ``loss=sequence`` (teacher forced)."""
