@@ -74,12 +74,6 @@ class Feedback:
         self.fed_sines = torch.as_tensor([a for a, _ in fed_pairs], dtype=torch.long)
         self.fed_cosines = torch.as_tensor([b for _, b in fed_pairs], dtype=torch.long)
         self._fed_pairs = torch.cat([self.fed_sines, self.fed_cosines])
-        # absolute()'s terms, gathered once: a rollout calls it every step, where each small
-        # tensor operation's overhead, not its arithmetic, is the cost
-        self._increment = normalizer.target_mode == "increment"
-        source = normalizer.target_source
-        self._source = source
-        self._source_std, self._source_mean = normalizer.feature_std[source], normalizer.feature_mean[source]
 
     @classmethod
     def of(cls, normalizer: Normalizer, wrapping: Sequence[bool]) -> "Feedback":
@@ -95,10 +89,7 @@ class Feedback:
     def absolute(self, last_row: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """Physical targets (sin, cos pairs kept) from normalised predictions ``y``; ``last_row``
         is the window's last normalised row (increment mode adds its state)."""
-        absolute = y * self.normalizer.target_std + self.normalizer.target_mean
-        if self._increment:  # Normalizer.absolute_targets, without its general indexing
-            absolute = absolute + (last_row.index_select(-1, self._source) * self._source_std + self._source_mean)
-        return absolute
+        return self.normalizer.absolute_targets(last_row[:, None, :], y)
 
     def outputs(self, absolute: torch.Tensor) -> torch.Tensor:
         """One column per output, heading in degrees; any leading dimensions."""
