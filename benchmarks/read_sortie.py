@@ -4,7 +4,10 @@
 
 Writes a 10-minute, 47-channel, 100 Hz sortie (smooth signals plus sensor-like noise, so zstd
 sees realistic entropy) to a temp folder and prints samples/s. Target (issue 2): >= 250 k
-samples/s on the 2-core reference machine; the stock reader gives 5-20 k.
+samples/s on the 2-core reference machine; the stock reader gives 5-20 k. The floor for any
+reader of the same file is ``numpy.fromfile`` of its bytes (issue 17 item 3): the ratio says how
+far decompression, CRC checks and decoding put flexid's reader above merely loading the file
+(from the page cache, as the repeats run).
 """
 from __future__ import annotations
 
@@ -70,6 +73,9 @@ def main() -> None:
         print(f"sortie: {n} samples x {sortie.frame.shape[1]} channels ({args.minutes:g} min at 100 Hz), {size_mb:.1f} MB")
         print(f"write_sortie: {write_s:.3f} s  ({n / write_s / 1e3:.0f} k samples/s)")
         print(f"read_sortie:  {read_s:.3f} s  ({n / read_s / 1e3:.0f} k samples/s, best of {args.repeats}; target >= 250 k)")
+        floor_s = best_of(args.repeats, lambda: np.fromfile(path, dtype=np.uint8))
+        print(f"numpy.fromfile of the same {size_mb:.1f} MB: {floor_s * 1e3:.1f} ms ({size_mb / floor_s:.0f} MB/s): "
+              f"read_sortie takes {read_s / floor_s:.0f}x that floor")
         if args.stock:
             stock_s = best_of(1, lambda: stock_read(path))
             print(f"stock mcap reader (protobuf decode, CRCs on): {stock_s:.2f} s  ({n / stock_s / 1e3:.1f} k samples/s)")
