@@ -36,8 +36,8 @@ class LinearARX(nn.Module):
                              f"({equations.gram.shape[0]}), got {equations.count}")
         return equations.model(equations.window, ridge)
 
-    @classmethod
-    def tune(cls, fit: "NormalEquations", check: "NormalEquations", lags: Sequence[int], ridges: Sequence[float],
+    @staticmethod
+    def tune(fit: "NormalEquations", check: "NormalEquations", lags: Sequence[int], ridges: Sequence[float],
              tolerance: float = 0.005) -> tuple["LinearARX", int, float, dict[tuple[int, float], float]]:
         """The ARX whose lag order (among ``lags``) and relative ridge (among ``ridges``) give the
         lowest one-step error on the validation windows (``check``), fitted on the training ones
