@@ -127,18 +127,12 @@ class ChannelSet:
         if mode not in FREE_RUN_MODES:
             raise ChannelError(f"channel set '{plain['name']}': free_run_mode={mode!r}; expected one of "
                                f"{', '.join(FREE_RUN_MODES)}")
-        outputs = declared
+        channels = cls(name=plain["name"], specs=specs, topics=dict(plain["topics"]), inputs=tuple(inputs),
+                       outputs=tuple(declared))
         if mode == "simulation":  # every measured response becomes a predicted, fed-back output
-            group = {s.name: s.group for s in specs}
-            outputs = declared + [n for n in inputs if n not in declared and group.get(n) != CONTROLS_GROUP]
-        return cls(
-            name=plain["name"],
-            specs=specs,
-            topics=dict(plain["topics"]),
-            inputs=tuple(inputs),
-            outputs=tuple(outputs),
-            scored=tuple(declared),
-        )
+            channels = cls(name=channels.name, specs=specs, topics=channels.topics, inputs=channels.inputs,
+                           outputs=channels.outputs + channels.measured_responses, scored=channels.outputs)
+        return channels
 
     def spec(self, name: str) -> ChannelSpec:
         self._check_known(name)

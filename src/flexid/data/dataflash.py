@@ -74,9 +74,9 @@ def _dtype(fmt) -> np.dtype:
                      for name, code in zip(names, codes)])
 
 
-def message_columns(log, mtype: int) -> tuple[dict[str, np.ndarray], bool]:
-    """Every column of message type ``mtype`` as an array (multipliers applied), and whether the
-    log's last message of it is cut off (then dropped)."""
+def _records(log, mtype: int) -> tuple[np.ndarray, bool]:
+    """Every whole message of type ``mtype`` as a structured array, and whether the log's last
+    message of it is cut off (then dropped)."""
     fmt = log.formats[mtype]
     offsets = np.asarray(log.offsets[mtype], dtype=np.int64)
     whole = offsets + fmt.len <= log.data_len
@@ -87,14 +87,21 @@ def message_columns(log, mtype: int) -> tuple[dict[str, np.ndarray], bool]:
                                                   f"bytes but its format '{fmt.format}' packs {dtype.itemsize}")
     data = np.frombuffer(log.data_map, dtype=np.uint8)
     payload = data[offsets[:, None] + 3 + np.arange(dtype.itemsize)]
-    records = payload.view(dtype).ravel()
+    return payload.view(dtype).ravel(), not whole.all()
+
+
+def message_columns(log, mtype: int) -> tuple[dict[str, np.ndarray], bool]:
+    """Every numeric column of message type ``mtype`` as an array (multipliers applied), and
+    whether the log's last message of it is cut off (then dropped)."""
+    fmt = log.formats[mtype]
+    records, partial = _records(log, mtype)
     columns = {}
     for name, multiplier in zip(fmt.columns, fmt.msg_mults):
         values = records[name]
         if values.dtype.kind == "S":
             continue  # text (names, messages): nothing to import
         columns[name] = values * multiplier if multiplier else values
-    return columns, not whole.all()
+    return columns, partial
 
 
 def _instance_column(fmt) -> str | None:
@@ -149,13 +156,11 @@ def inspect_dataflash(path: str | Path) -> LogSummary:
                       f"(power lost?); everything before the cut is read"] if cut else [])
                     + ([f"{skipped} corrupted byte(s) skipped (bad message headers)"] if skipped else []))
     system = {}
-    messages = [m for m, f in typed.items() if f.name == "MSG"]
-    if messages:
-        text = log.formats[messages[0]]
-        offsets = log.offsets[messages[0]]
-        if offsets and offsets[0] + text.len <= log.data_len:
-            raw = bytes(log.data_map[offsets[0] + 3:offsets[0] + text.len])
-            system["firmware"] = raw[_dtype(text).fields["Message"][1]:].split(b"\0")[0].decode(errors="replace")
+    messages = [m for m, f in typed.items() if f.name == "MSG" and "Message" in f.columns]
+    if messages:  # ArduPilot's first text message names the firmware
+        records, _ = _records(log, messages[0])
+        if len(records):
+            system["firmware"] = records["Message"][0].split(b"\0")[0].decode(errors="replace")
     return LogSummary(path=str(path), format=FORMATS[".bin"], start_us=start, duration_s=(last - first) if topics else 0.0,
                       data_first_s=first, data_last_s=last, dropouts=-1, dropout_total_s=0.0, system=system,
                       topics=topics, end=end)
@@ -193,6 +198,5 @@ def read_dataflash_fields(path: str | Path, references: dict[str, FieldReference
             raise FlightLogError(path, f"channel '{channel}': message type '{ref.topic}' has no instance {ref.instance} "
                                        f"(instances {', '.join(map(str, sorted(instances)))})")
         rows = instances[ref.instance]
-        mine = {name: column[rows] for name, column in columns.items()}
-        times[channel], values[channel] = field_series(path, channel, ref, stamps[ref.topic][rows], mine, start)
+        times[channel], values[channel] = field_series(path, channel, ref, stamps[ref.topic][rows], columns, start, rows)
     return times, values, start

@@ -200,9 +200,10 @@ def closest(name: str, known, what: str) -> str:
 
 
 def field_series(path, channel: str, ref: FieldReference, stamps_us: np.ndarray, columns: dict[str, np.ndarray],
-                 start_us: int) -> tuple[np.ndarray, np.ndarray]:
+                 start_us: int, rows=slice(None)) -> tuple[np.ndarray, np.ndarray]:
     """One mapped channel's times (s from the log's start) and raw values (a conversion applied)
-    from its topic instance's timestamps and columns; errors name the closest fields."""
+    from its topic instance's timestamps and the ``rows`` of its topic's columns that belong to
+    the instance (all of them by default); errors name the closest fields."""
     for name in ref.fields:
         if name not in columns:
             raise FlightLogError(path, f"channel '{channel}': topic '{ref.topic}' has no field '{name}'"
@@ -212,7 +213,7 @@ def field_series(path, channel: str, ref: FieldReference, stamps_us: np.ndarray,
         problem = f"{len(stamps)} sample(s)" if len(stamps) < 2 else "timestamps that do not advance"
         raise FlightLogError(path, f"channel '{channel}': topic {ref.topic}[{ref.instance}] has {problem}: "
                                    f"no time base to import from")
-    raw = [np.asarray(columns[name], dtype=np.float64) for name in ref.fields]
+    raw = [np.asarray(columns[name][rows], dtype=np.float64) for name in ref.fields]
     if ref.convert:
         raw = [euler_from_quaternion(*raw)[QUATERNION_CONVERSIONS.index(ref.convert)]]
     return (stamps - start_us) / 1e6, raw[0]
