@@ -29,7 +29,8 @@ DEMO := outputs/demo
 # epoch of full 3-s rollouts (its best on the validation sortie): a 3-row window over a
 # least-squares ARX trained with it, increment targets. The LSTM is the best_lstm recipe cut the
 # same way: the same structure with a 1 x 64 LSTM over the ARX, its state carried from a 3-row
-# burn-in (about two minutes on two cores). The third run is the linear baseline trained as the
+# burn-in, those 3 rows' states estimated from 20 by its start encoder (about three minutes on
+# two cores). The third run is the linear baseline trained as the
 # FFNN is (experiment=linear_output_error, cut to 4 epochs too): the best linear model in
 # free-run, which the networks have to beat beside persistence and the least-squares ARX.
 demo: $(STAMP)

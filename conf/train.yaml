@@ -44,6 +44,11 @@ validation:
 linear_skip: false
 train_linear_skip: false
 linear_skip_rows: null
+# dynamics_rows: N < data.window: the model (and its ARX) recurs on the last N rows only, and a
+# linear encoder of the whole window corrects their measured states where a prediction starts
+# (flexid.models.start_encoder): one-step it averages out sensor noise as a long-window ARX
+# does, while free-run feeds back N rows, not data.window. null: the model reads the whole window.
+dynamics_rows: null
 # torch intra-op threads; null keeps torch's default (one per core).
 threads: null
 # Seconds of the fixed validation segment drawn in TensorBoard at each validation epoch.

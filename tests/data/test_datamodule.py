@@ -463,3 +463,18 @@ def test_output_spreads_include_the_heading_on_the_circle(campaign, eolo):
     deviation = np.rad2deg(np.angle(np.exp(1j * (radians - centre))))
     assert std["psi_deg"] == pytest.approx(np.sqrt(np.mean(deviation ** 2)), rel=1e-3)
     assert 0 < std["psi_deg"] < 180
+
+
+@pytest.mark.parametrize("memory_map", [False, True])
+def test_segment_runs_hold_every_window_at_stride_one_with_its_target(campaign, eolo, tmp_path, memory_map):
+    """What a least-squares fit reads off the runs (the window ending at row m of a run and
+    targets[m]) is every stride-1 window of the split and its target, whatever data.stride."""
+    strided = ready(campaign, eolo, window=4, target_mode="increment", stride=7, rollout_s=0.2,
+                    memory_map=memory_map, cache_dir=tmp_path / "cache")
+    every = ready(campaign, eolo, window=4, target_mode="increment")
+    x, y = every.gather("train", np.arange(every.num_windows("train")))
+    from_runs = [(torch.as_tensor(rows[m - 3:m + 1]), torch.as_tensor(targets[m]))
+                 for rows, targets in strided.segment_runs("train") for m in range(3, len(rows))]
+    assert len(from_runs) == len(x)
+    assert torch.equal(torch.stack([w for w, _ in from_runs]), x)
+    torch.testing.assert_close(torch.stack([t for _, t in from_runs]), y)

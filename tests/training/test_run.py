@@ -329,6 +329,35 @@ def test_an_lstm_over_a_linear_skip_trains_over_the_arx_of_its_last_rows_and_is_
     assert np.isfinite(network.rmse).all()
 
 
+@pytest.mark.parametrize("model", ["ffnn", "lstm"])
+def test_a_start_encoder_trains_over_the_dynamics_rows_and_its_checkpoint_evaluates(campaign, tmp_path, model):
+    """dynamics_rows=2 of a 6-row window: the network and its ARX see 2 rows, the ARX fitted on the
+    windows' last 2 (kept fixed), the encoder of all 6 fitted to them by least squares."""
+    from flexid.config import compose as flexid_compose
+    from flexid.evaluation.evaluate import evaluate
+    from flexid.models.linear import LinearARX, LinearSkip
+    from flexid.models.start_encoder import StartEncoder
+
+    network = ["model=lstm", "model.hidden_size=8", "model.num_layers=1"] if model == "lstm" else []
+    metrics, module = train_in_process(tmp_path / "run", campaign, "debug=fast", *network, "data.window=6",
+                                       "dynamics_rows=2", "linear_skip=true", "loss=simulation", "loss.horizon_s=0.1",
+                                       "validation.horizons_s=[0.1,0.5]",
+                                       "optimized_metric=val/rmse_norm_free_run_0.5s/mean")
+    assert isinstance(module.model, StartEncoder) and isinstance(module.model.dynamics, LinearSkip)
+    assert np.isfinite(metrics["val/rmse_norm_free_run_0.5s/mean"])
+    assert module.model.encoder.in_features == 6 * module.model.dynamics.linear.linear.in_features // 2
+    assert float(module.model.encoder.weight.abs().max()) > 0  # fitted, from zero
+    datamodule = module.trainer.datamodule
+    x, y = datamodule.gather("train", np.arange(datamodule.num_windows("train")))
+    fitted = LinearARX.fit([(x[:, 4:6], y)])
+    torch.testing.assert_close(module.model.dynamics.linear.linear.weight, fitted.linear.weight)
+    evaluation = evaluate(flexid_compose("evaluate", [f"run={tmp_path / 'run'}", "free_run.horizons_s=[0.1]",
+                                                      "figures=false"]))
+    scores = evaluation.metrics[(evaluation.metrics.predictor == "network") & (evaluation.metrics.channel != "mean")]
+    assert np.isfinite(scores.rmse).all()
+    assert any(note.startswith("start encoder (dynamics_rows=2)") for note in evaluation.notes)
+
+
 def test_an_lstm_trains_on_sequences_whose_targets_are_the_data_modules(campaign, tmp_path):
     from flexid.training.rollout import sequence_error
 
@@ -453,7 +482,14 @@ BAD_SETTINGS = {
                                                        "set linear_skip=true as well"),
     "ARX lags without the linear skip": (["linear_skip_rows=2"], "set linear_skip=true as well"),
     "ARX lags beyond the window": (["linear_skip=true", "data.window=2", "linear_skip_rows=3"],
-                                   "linear_skip_rows must be a whole number of rows from 1 to data.window=2"),
+                                   "linear_skip_rows must be a whole number of rows from 1 to the network's window 2"),
+    "dynamics rows filling the window": (["data.window=3", "dynamics_rows=3"],
+                                         "dynamics_rows must be a whole number of rows from 1 to data.window - 1 = 2"),
+    "a start encoder over a state-space model": (["model=subnet", "dynamics_rows=2", "optimized_metric=val/loss"],
+                                                 "model=subnet has its own encoder"),
+    "ARX lags beyond the dynamics rows": (["linear_skip=true", "data.window=4", "dynamics_rows=2", "linear_skip_rows=3"],
+                                          "linear_skip_rows must be a whole number of rows from 1 to the network's "
+                                          "window 2"),
     "a state-space model trained one step ahead": (["model=subnet", "loss=one_step"],
                                                    "model=subnet learns its state transition only from rollouts"),
 }

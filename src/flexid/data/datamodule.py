@@ -683,6 +683,36 @@ class SortieDataModule(L.LightningDataModule):
         data = self._split(split)
         return data.rows.gather(data.starts[np.asarray(window_ids, dtype=np.int64)])
 
+    def windows_in_chunks(self, split: str, chunk: int = 4096):
+        """Every window of a split as batches ``(x, y)`` of up to ``chunk``, ``x`` cut to the
+        window's own rows (a rollout's sample carries its measured rows after the window)."""
+        n = self.num_windows(split)
+        for ids in np.array_split(np.arange(n), -(-n // chunk)):
+            x, y = self.gather(split, ids)
+            yield x[:, :self.window], y
+
+    def segment_runs(self, split: str):
+        """Each continuous segment of a split as ``(rows (n, n_features), targets (n, n_targets))``,
+        normalised: ``targets[m]`` is the target of a window whose last row is ``m``, and the rows
+        stop ``horizon`` before the segment's end, so every window inside a run has its target
+        (at stride 1, whatever ``data.stride``: a least-squares fit's
+        :meth:`~flexid.models.linear.NormalEquations.of_runs` takes every window from them)."""
+        data = self._split(split)
+        if isinstance(data.rows, _ConcatenatedRows):
+            for a, b in data.segments:
+                yield data.rows.features[a:b - self.horizon], data.rows.y_by_end[a:b - self.horizon]
+            return
+        norm, source = self._data_normalizer, self._increment_source()
+        for sortie in data.sorties:
+            for a, b in sortie.segments:
+                if b - a <= self.horizon:
+                    continue
+                rows = np.asarray(sortie.features[a:b - self.horizon], dtype=np.float32)
+                targets = _targets_of(sortie.targets, sortie.features, source, slice(a, b - self.horizon),
+                                      self.horizon)
+                yield (_standardise(rows.copy(), norm.feature_mean, norm.feature_std),
+                       _standardise(targets.astype(np.float32), norm.target_mean, norm.target_std))
+
     def windows(self, split: str) -> pd.DataFrame:
         """Where each window of a split comes from, one row per window id (the order of the
         unshuffled single-process loader): ``sortie_id``, ``segment`` (its index in the sortie),

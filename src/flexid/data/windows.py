@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Iterable
 
 import numpy as np
+import torch
 
 
 def window_starts(segments: Iterable[tuple[int, int]], window: int, horizon: int = 1, stride: int = 1) -> np.ndarray:
@@ -38,3 +39,8 @@ def window_starts(segments: Iterable[tuple[int, int]], window: int, horizon: int
     if np.any(np.diff(starts) < 0):  # segments given out of order
         starts.sort(kind="stable")
     return starts
+
+
+def windows_at(rows: torch.Tensor, starts: torch.Tensor, window: int) -> torch.Tensor:
+    """The windows of ``rows`` that start at ``starts``: ``(len(starts), window, n_features)``."""
+    return rows[starts[:, None] + torch.arange(window, device=rows.device)]

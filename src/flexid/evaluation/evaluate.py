@@ -37,6 +37,7 @@ from flexid.evaluation.free_run import free_run, one_step, streaming_disagreemen
 from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, errors, skill
 from flexid.evaluation.predictors import Persistence
 from flexid.models.linear import LinearARX, NormalEquations
+from flexid.models.start_encoder import StartEncoder
 from flexid.training.module import IdentificationModule
 from flexid.training.rollout import Feedback, StreamingLSTM, is_recurrent
 from flexid.training.run import load_checkpoint
@@ -518,6 +519,10 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     for line in extrapolated_inputs(training_rows, sorties, channels.feature_names):
         notes.append(f"EXTRAPOLATION: {line}")
     predictors["linear_arx"] = arx.eval()
+    if isinstance(module.model, StartEncoder):
+        notes.append(f"start encoder (dynamics_rows={module.model.rows}): the network recurs on its window's last "
+                     f"{module.model.rows} rows; where a prediction starts, their states are a least-squares estimate "
+                     f"from all {window} measured rows; free-run feeds back {module.model.rows} rows")
     notes.append(f"linear ARX: {window * len(channels.feature_names) + 1} coefficients per target, least squares on "
                  f"{fitted_on:,} training windows (evenly spaced; baselines.arx_max_windows)")
     # Each predictor reads its own last rows of one evaluation window, the longest of theirs, so

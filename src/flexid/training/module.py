@@ -22,6 +22,7 @@ those rows, its state carried from its burn-in window.
 from __future__ import annotations
 
 from dataclasses import replace
+import logging
 from typing import Any, Callable, Sequence
 
 import lightning as L
@@ -31,9 +32,12 @@ from torch import nn
 
 from flexid.data.normalization import Normalizer
 from flexid.data.windows import window_starts
+from flexid.models.start_encoder import StartEncoder
 from flexid.training.levenberg_marquardt import LMSettings, fit_levenberg_marquardt
 from flexid.training.rollout import (Feedback, SequenceLoss, SimulationLoss, StreamingLSTM, decode_outputs, free_run,
                                      is_recurrent, sequence_error, simulation_error)
+
+log = logging.getLogger(__name__)
 
 
 def wrapped_error_deg(error: torch.Tensor) -> torch.Tensor:
@@ -235,6 +239,20 @@ class IdentificationModule(L.LightningModule):
 
     def on_train_epoch_end(self):
         self._log_channel_metrics("train")
+
+    def on_validation_epoch_start(self):
+        if isinstance(self.model, StartEncoder) and not self.trainer.sanity_checking:
+            self.fit_start_encoder(self.trainer.datamodule)
+
+    def fit_start_encoder(self, datamodule) -> None:
+        """Refit the start encoder (``dynamics_rows``) by least squares to the dynamics as they
+        are now, so that it matches them wherever they are validated, checkpointed or rolled out
+        from (:meth:`~flexid.models.start_encoder.StartEncoder.fit`)."""
+        was_training = self.model.training
+        self.model.eval()
+        count = self.model.fit(datamodule.segment_runs("train"))
+        self.model.train(was_training)
+        log.info("dynamics_rows: start encoder fitted by least squares on %d training windows", count)
 
     def on_validation_epoch_end(self):
         self._log_channel_metrics("val")

@@ -27,9 +27,11 @@ import torch
 from torch import nn
 
 from flexid.data.normalization import Normalizer
+from flexid.data.windows import windows_at
 from flexid.errors import ConfigError
 from flexid.models.linear import LinearSkip
 from flexid.models.lstm import LSTMNet
+from flexid.models.start_encoder import StartEncoder, StartEncoderStepper
 from flexid.models.subnet import SUBNET
 
 
@@ -234,6 +236,8 @@ class StateSpaceStepper:
 
 
 def stepper_for(predictor: nn.Module, window: int):
+    if isinstance(predictor, StartEncoder):
+        return StartEncoderStepper(predictor, training_stepper(predictor.dynamics))
     if isinstance(predictor, SUBNET):
         return StateSpaceStepper(predictor)
     if isinstance(predictor, StreamingLSTM):
@@ -263,11 +267,6 @@ def rollout(stepper, feedback: Feedback, windows: torch.Tensor, measured_row: Ca
             last = feedback.next_row(measured_row(k), absolute)
             stepper.push(last)
     return torch.stack(predictions), torch.stack(absolutes)
-
-
-def windows_at(rows: torch.Tensor, starts: torch.Tensor, window: int) -> torch.Tensor:
-    """The windows of ``rows`` that start at ``starts``: ``(len(starts), window, n_features)``."""
-    return rows[starts[:, None] + torch.arange(window)]
 
 
 def free_run(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, steps: np.ndarray | int,

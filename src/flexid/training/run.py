@@ -24,6 +24,7 @@ from flexid.models.ffnn import FFNN
 from flexid.models.linear import LinearARX, LinearSkip
 from flexid.models.lstm import LSTMNet
 from flexid.models.narx import NARX
+from flexid.models.start_encoder import StartEncoder
 from flexid.models.subnet import SUBNET
 from flexid.training.figures import PredictionFigureCallback
 from flexid.training.levenberg_marquardt import too_large
@@ -40,20 +41,31 @@ def build_module(cfg: DictConfig | dict, sizes: dict[str, int], normalizer: Norm
     cfg = OmegaConf.create(cfg) if isinstance(cfg, dict) else cfg
     factory = instantiate(cfg.model)
     accepted = inspect.signature(factory).parameters
-    model = factory(**{k: v for k, v in sizes.items() if k in accepted})  # each model takes the sizes it needs
+    rows = cfg.get("dynamics_rows")
+    if rows is not None and (isinstance(rows, bool) or not isinstance(rows, int) or not 1 <= rows < sizes["window"]):
+        raise ConfigError(f"dynamics_rows must be a whole number of rows from 1 to data.window - 1 = "
+                          f"{sizes['window'] - 1} (the rest of the window feeds the start encoder), or null, got {rows!r}")
+    dynamics_sizes = dict(sizes, window=rows or sizes["window"])
+    model = factory(**{k: v for k, v in dynamics_sizes.items() if k in accepted})  # each model takes the sizes it needs
     if cfg.get("linear_skip"):
         if not isinstance(model, (FFNN, NARX, LSTMNet)):
             raise ConfigError(f"linear_skip=true trains a network over a least-squares ARX of its window: "
                               f"model=ffnn, narx or lstm, not {type(model).__name__}")
-        lags = cfg.get("linear_skip_rows") or sizes["window"]
-        if isinstance(lags, bool) or not isinstance(lags, int) or not 1 <= lags <= sizes["window"]:
-            raise ConfigError(f"linear_skip_rows must be a whole number of rows from 1 to data.window="
-                              f"{sizes['window']} (the ARX reads the last rows of the window), or null, got {lags!r}")
+        lags = cfg.get("linear_skip_rows") or dynamics_sizes["window"]
+        if isinstance(lags, bool) or not isinstance(lags, int) or not 1 <= lags <= dynamics_sizes["window"]:
+            raise ConfigError(f"linear_skip_rows must be a whole number of rows from 1 to the network's window "
+                              f"{dynamics_sizes['window']} (data.window, or dynamics_rows where set: the ARX reads the "
+                              f"last rows of the window), or null, got {lags!r}")
         model = LinearSkip(LinearARX(sizes["input_size"], lags, sizes["output_size"]), model,
                            trainable=bool(cfg.get("train_linear_skip")))
     elif cfg.get("train_linear_skip") or cfg.get("linear_skip_rows"):
         raise ConfigError("train_linear_skip and linear_skip_rows set the ARX of linear_skip=true: set "
                           "linear_skip=true as well")
+    if rows is not None:
+        if isinstance(model, SUBNET):
+            raise ConfigError("dynamics_rows starts a window model from an encoded state; model=subnet has its own "
+                              "encoder of the whole window: leave dynamics_rows=null")
+        model = StartEncoder.over(model, normalizer, sizes["window"], rows, sizes["state_features"])
     optim = cfg.get("optim") or {}
     validation = cfg.get("validation")
     return IdentificationModule(
@@ -110,8 +122,7 @@ def _fit_least_squares(model: LinearARX, datamodule: SortieDataModule, setting: 
     one-step targets on every training window's last ``model.window`` rows (a rollout's sample
     also carries its measured rows after the window), the start training goes on from."""
     n = datamodule.num_windows("train")
-    batches = ((x[:, datamodule.window - model.window:datamodule.window], y) for x, y in
-               (datamodule.gather("train", ids) for ids in np.array_split(np.arange(n), -(-n // chunk))))
+    batches = ((x[:, datamodule.window - model.window:], y) for x, y in datamodule.windows_in_chunks("train", chunk))
     try:
         fitted = LinearARX.fit(batches)  # its default ridge, the evaluation baseline's (baselines.arx_ridge)
     except ValueError as error:
@@ -220,10 +231,13 @@ def _train(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
     module = build_module(cfg, datamodule.sizes(), datamodule.normalizer, channels.outputs, wrapping, run_info)
     _check_levenberg_marquardt(module, cfg, datamodule.output_size)
     _check_loss_for_model(module, datamodule)
-    if isinstance(module.model, LinearSkip):
-        _fit_least_squares(module.model.linear, datamodule, "linear_skip=true")
-    elif isinstance(module.model, LinearARX):
-        _fit_least_squares(module.model, datamodule, "model=linear")
+    dynamics = module.model.dynamics if isinstance(module.model, StartEncoder) else module.model
+    if isinstance(dynamics, LinearSkip):
+        _fit_least_squares(dynamics.linear, datamodule, "linear_skip=true")
+    elif isinstance(dynamics, LinearARX):
+        _fit_least_squares(dynamics, datamodule, "model=linear")
+    if isinstance(module.model, StartEncoder):
+        module.fit_start_encoder(datamodule)
 
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
     callbacks.append(PredictionFigureCallback(datamodule, seconds=cfg.plot_seconds))
