@@ -138,3 +138,23 @@ def test_over_linear_dynamics_the_fitted_encoder_predicts_one_step_as_the_least_
     with torch.no_grad():
         torch.testing.assert_close(model(x), arx(x), atol=2e-4, rtol=1e-3)
     assert one_step(model, rows, np.arange(10), window, feedback).shape == (10, 3)
+
+
+def test_training_rollouts_start_from_the_encoded_rows_as_free_run_does():
+    from flexid.training.rollout import rollout, simulation_error, training_stepper
+
+    torch.manual_seed(5)
+    norm = three_state_normalizer("increment")
+    feedback = Feedback(norm, [2, 3, 4], [False] * 3)
+    dynamics = FFNN(5, 3, 3, hidden_sizes=(16,))
+    model = StartEncoder.over(dynamics, norm, 8, 3, [2, 3, 4])
+    with torch.no_grad():
+        model.encoder.weight.copy_(0.3 * torch.randn_like(model.encoder.weight))
+        sequences = torch.randn(6, 8 + 10, 5)
+        loss, first = simulation_error(model, sequences, 8, 10, feedback)
+        torch.testing.assert_close(first, model(sequences[:, :8]))
+        assert not torch.allclose(first, dynamics(sequences[:, 5:8]))  # not the measured rows' start
+        rows = sequences.flatten(0, 1)[:18]
+        trajectory = free_run(model, rows, np.array([0]), 10, 8, feedback)
+        _, absolutes = rollout(training_stepper(model), feedback, rows[None, :8], lambda k: rows[None, 8 + k], 10)
+        np.testing.assert_allclose(trajectory[0], feedback.outputs(absolutes[:, 0]).numpy(), atol=1e-5)
