@@ -89,11 +89,11 @@ class NormalEquations:
         gram = cross = squares = None
         count = 0
         for x, y in batches:
-            regressors = torch.cat([x.flatten(1).double(), x.new_ones(len(x), 1, dtype=torch.float64)], dim=1)
+            regressors = torch.cat([x.flatten(1).double(), torch.ones(len(x), 1, dtype=torch.float64)], dim=1)
             if gram is None:
-                gram = x.new_zeros(regressors.shape[1], regressors.shape[1], dtype=torch.float64)
-                cross = x.new_zeros(regressors.shape[1], y.shape[1], dtype=torch.float64)
-                squares = x.new_zeros(y.shape[1], dtype=torch.float64)
+                gram = torch.zeros(regressors.shape[1], regressors.shape[1], dtype=torch.float64)
+                cross = torch.zeros(regressors.shape[1], y.shape[1], dtype=torch.float64)
+                squares = torch.zeros(y.shape[1], dtype=torch.float64)
                 window, input_size = x.shape[1], x.shape[2]
             gram += regressors.T @ regressors
             cross += regressors.T @ y.double()
