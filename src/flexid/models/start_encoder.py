@@ -75,7 +75,12 @@ class StartEncoder(nn.Module):
         return (encoded_last - measured_last).index_select(1, self.target_source) * self.target_scale
 
     def forward(self, windows: torch.Tensor) -> torch.Tensor:
-        encoded = self.encode(windows)
+        return self._predict(windows, self.encoder(windows.flatten(1)))
+
+    def _predict(self, windows: torch.Tensor, correction: torch.Tensor) -> torch.Tensor:
+        """The one-step prediction of ``windows`` with their last rows' states corrected by
+        ``correction`` ``(batch, rows · states)``."""
+        encoded = self._corrected(windows[:, -self.rows:], correction)
         return self.dynamics(encoded) + self.shift(encoded[:, -1], windows[:, -1])
 
     @torch.no_grad()
@@ -115,11 +120,12 @@ class StartEncoder(nn.Module):
                     missed = torch.as_tensor(targets[part], device=device) - self.dynamics(recent)
                     residual[part] = missed.double().cpu().numpy()
                     # a mean over thousands of windows all the same, at a sixteenth of the cost
-                    sample, sample_recent = x[::JACOBIAN_EVERY], recent[::JACOBIAN_EVERY]
+                    sample = x[::JACOBIAN_EVERY]
                     zero = torch.zeros(self.encoder.out_features, dtype=x.dtype, device=device)
                     with torch.enable_grad():
                         jacobian = jacobian + len(sample) * torch.autograd.functional.jacobian(
-                            lambda c: self._predict(sample, sample_recent, c).mean(0), zero, vectorize=True).double()
+                            lambda c: self._predict(sample, c.expand(len(sample), -1)).mean(0), zero,
+                            vectorize=True).double()
                     sampled += len(sample)
                     count += len(x)
                 yield rows, residual
@@ -130,11 +136,6 @@ class StartEncoder(nn.Module):
         self.encoder.weight.copy_(weights[:, :-1].float())
         self.encoder.bias.copy_(weights[:, -1].float())
         return count
-
-    def _predict(self, x: torch.Tensor, recent: torch.Tensor, correction: torch.Tensor) -> torch.Tensor:
-        """The one-step prediction of windows ``x`` with the same ``correction`` for each."""
-        encoded = self._corrected(recent, correction.expand(len(x), -1))
-        return self.dynamics(encoded) + self.shift(encoded[:, -1], x[:, -1])
 
 
 class StartEncoderStepper:
