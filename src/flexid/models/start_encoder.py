@@ -92,14 +92,15 @@ class StartEncoder(nn.Module):
         :meth:`~flexid.data.datamodule.SortieDataModule.segment_runs` gives). A correction ``c``
         of the last rows' states moves the one-step prediction by about ``M c``, ``M`` the
         dynamics' Jacobian in ``c`` (exact where they are linear; else its mean over every
-        ``JACOBIAN_EVERY``-th window). With ``B`` the window's least-squares fit of what the dynamics miss on the
-        measured rows, ``y − dynamics(x)``, the encoder is ``c = M⁺ B x``: the smallest correction
-        that adds ``B x`` to the prediction, so the model's one step is the dynamics' plus the
-        best linear use of the whole window. Every window at stride 1 (the tuned ARX's data:
-        fitted on every 10th its validation error was 1.2 % higher), from the runs' rows without
-        building the windows (:meth:`~flexid.models.linear.NormalEquations.of_runs`). (Adam on
-        the encoder's one-step error did worse than no encoder in a recipe's epochs: the
-        regressors, 100-Hz neighbouring rows, are nearly collinear.) ``ridge`` is relative, as
+        ``JACOBIAN_EVERY``-th window). With ``B`` the window's least-squares fit of what the
+        dynamics miss on the measured rows, ``y − dynamics(x)``, the encoder is ``c = M⁺ B x``:
+        the smallest correction that adds ``B x`` to the prediction, so the model's one step is
+        the dynamics' plus the best linear use of the whole window. Every window at stride 1 (the
+        tuned ARX's data: fitted on every 10th its validation error was 1.2 % higher), from the
+        runs' rows without building the windows
+        (:meth:`~flexid.models.linear.NormalEquations.of_runs`). (Adam on the encoder's one-step
+        error did worse than no encoder in a recipe's epochs: the regressors, 100-Hz
+        neighbouring rows, are nearly collinear.) ``ridge`` is relative, as
         :meth:`~flexid.models.linear.NormalEquations.solve`'s; 1e-6 is what the tuned ARX chose
         on the default campaign.
         """
@@ -116,8 +117,7 @@ class StartEncoder(nn.Module):
                 ends = np.arange(self.window - 1, len(rows))
                 for part in np.array_split(ends, -(-len(ends) // chunk)):
                     x = windows_at(rows_t, torch.as_tensor(part - self.window + 1, device=device), self.window)
-                    recent = x[:, -self.rows:]
-                    missed = torch.as_tensor(targets[part], device=device) - self.dynamics(recent)
+                    missed = torch.as_tensor(targets[part], device=device) - self.dynamics(x[:, -self.rows:])
                     residual[part] = missed.double().cpu().numpy()
                     # a mean over thousands of windows all the same, at a sixteenth of the cost
                     sample = x[::JACOBIAN_EVERY]
