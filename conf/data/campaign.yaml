@@ -11,6 +11,7 @@ window: 1                    # input rows per sample; conf/model/lstm.yaml sets 
 delays: null                 # FFNN tapped delay: k past samples means window = k + 1
 horizon: 1                   # target row = last input row + horizon
 stride: 1                    # rows between training window starts (validation/test use every window)
+min_epoch_windows: null      # a stride that leaves an epoch fewer training windows is lowered (the recipes: small logs)
 target_mode: increment       # increment: next minus current, over its own std (a skip path); absolute: the study's
 batch_size: 256
 shuffle: true

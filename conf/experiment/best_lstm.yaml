@@ -12,7 +12,7 @@
 # figures (README, "Recipes"). A 20-row burn-in instead (data.window=20 with linear_skip_rows=3,
 # no encoder) ran away over minutes on that sortie. Without the skip the LSTM needed absolute
 # targets to stay bounded over minutes, and was over twice as far off at 1 s and 5 s. Every
-# 20th training window.
+# 20th training window, but at least 20,000 an epoch (min_epoch_windows, as best_ffnn).
 #   flexid-train experiment=best_lstm
 #   flexid-train experiment=best_lstm channels=rigid
 defaults:
@@ -30,6 +30,7 @@ model:
 data:
   window: 20
   stride: 20
+  min_epoch_windows: 20000
   batch_size: 128
 loss:
   horizon_s: 3.0

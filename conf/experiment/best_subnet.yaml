@@ -13,6 +13,7 @@ task_name: best_subnet
 
 data:
   stride: 10
+  min_epoch_windows: 20000    # small logs: see best_ffnn
 loss:
   horizon_s: 1.0
   curriculum_epochs: 3

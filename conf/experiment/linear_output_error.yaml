@@ -13,6 +13,7 @@ task_name: linear_output_error
 data:
   window: 3
   stride: 10
+  min_epoch_windows: 20000    # small logs: see best_ffnn
 loss:
   horizon_s: 3.0
   curriculum_epochs: 4

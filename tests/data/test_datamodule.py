@@ -1,6 +1,7 @@
 """SortieDataModule: splits and their checks, batches, determinism, DDP sharding, memory maps."""
 from __future__ import annotations
 
+import logging
 from types import SimpleNamespace
 
 import numpy as np
@@ -185,6 +186,24 @@ def test_stride_thins_training_windows_only(campaign, eolo):
     full, strided = ready(campaign, eolo), ready(campaign, eolo, stride=4)
     assert strided.num_windows("train") < full.num_windows("train") / 3
     assert strided.num_windows("validation") == full.num_windows("validation")
+
+
+def test_a_stride_that_would_leave_an_epoch_too_few_windows_is_lowered(campaign, eolo, caplog):
+    caplog.set_level(logging.INFO, logger="flexid.data.datamodule")
+    every = ready(campaign, eolo).num_windows("train")
+    strided = ready(campaign, eolo, stride=10).num_windows("train")
+    # enough windows at the stride: it stays
+    kept = ready(campaign, eolo, stride=10, min_epoch_windows=strided)
+    assert kept.stride == 10 and kept.num_windows("train") == strided
+    # the largest stride whose epoch holds the minimum, counted as window_starts counts them
+    at = {stride: ready(campaign, eolo, stride=stride).num_windows("train") for stride in (4, 5)}
+    lowered = ready(campaign, eolo, stride=10, min_epoch_windows=at[5] + 1)
+    assert at[4] > at[5] + 1 and lowered.stride == 4 and lowered.num_windows("train") == at[4]
+    assert "data.stride lowered from 10 to 4" in caplog.text
+    # fewer windows than the minimum in all: every one of them; validation never thinned
+    everything = ready(campaign, eolo, stride=10, min_epoch_windows=10 * every)
+    assert everything.stride == 1 and everything.num_windows("train") == every
+    assert everything.num_windows("validation") == kept.num_windows("validation")
 
 
 def test_the_order_is_fixed_by_the_seed(campaign, eolo):
@@ -402,6 +421,8 @@ def test_a_sortie_lacking_a_channel(tmp_path, eolo):
     (dict(horizon=0), r"data.horizon=0 puts the target on the window's own last row.*horizon >= 1"),
     (dict(rollout_s=0.5, horizon=2), "a rollout feeds each prediction back as the next row, so it needs data.horizon=1"),
     (dict(rollout_s=-1.0), "data.rollout_s must be a number of seconds >= 0"),
+    (dict(min_epoch_windows=0), "data.min_epoch_windows must be null or a whole number >= 1"),
+    (dict(min_epoch_windows=2.5), "data.min_epoch_windows must be null or a whole number >= 1"),
 ])
 def test_bad_settings(campaign, eolo, kwargs, message):
     """Settings the data module refuses, among them those that make no dynamics model."""

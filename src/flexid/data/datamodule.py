@@ -39,6 +39,7 @@ import copy
 import difflib
 import hashlib
 import json
+import logging
 import math
 import os
 from dataclasses import dataclass
@@ -65,6 +66,8 @@ from flexid.errors import ConfigError
 SPLITS = ("train", "validation", "test")
 MANIFEST = "manifest.yaml"
 CACHE_FOLDER = ".flexid-cache"
+
+log = logging.getLogger(__name__)
 
 
 def read_manifest(data_dir: Path) -> dict:
@@ -280,6 +283,11 @@ class SortieDataModule(L.LightningDataModule):
         horizon: rows from the window's last row to the target row.
         stride: rows between consecutive training window starts. Validation and test always use
             every window, so their metrics stay comparable between runs of different strides.
+        min_epoch_windows: where ``stride`` would leave a training epoch fewer windows than this,
+            the stride is lowered (to 1 at least) so that it holds this many, or every window
+            (``None``: ``stride`` as given). A recipe thins a campaign of hours to keep its
+            epochs short; on minutes of log the same stride would leave it a few dozen batches
+            in all its epochs (:attr:`stride` is the stride used, after :meth:`setup`).
         target_mode: ``"absolute"`` or ``"increment"`` (see the module docstring).
         batch_size: windows per batch.
         shuffle: reshuffle the training windows each epoch.
@@ -303,7 +311,7 @@ class SortieDataModule(L.LightningDataModule):
                  horizon: int = 1, stride: int = 1, target_mode: str = "absolute", batch_size: int = 256,
                  shuffle: bool = True, memory_map: bool = False, cache_dir: str | os.PathLike | None = None,
                  seed: int = 0, prefilter: str | None = None, prefilter_window: int = 5,
-                 derive: Derivation | None = None, rollout_s: float = 0.0):
+                 derive: Derivation | None = None, rollout_s: float = 0.0, min_epoch_windows: int | None = None):
         super().__init__()
         self.data_dir = Path(data_dir)
         self.channels = self._channel_set(channels)
@@ -311,6 +319,10 @@ class SortieDataModule(L.LightningDataModule):
         for name, value in (("window", window), ("stride", stride), ("batch_size", batch_size)):
             if not isinstance(value, (int, np.integer)) or value < 1:
                 raise ConfigError(f"data.{name} must be a whole number >= 1, got {value!r}")
+        if min_epoch_windows is not None and (not isinstance(min_epoch_windows, (int, np.integer))
+                                              or isinstance(min_epoch_windows, bool) or min_epoch_windows < 1):
+            raise ConfigError(f"data.min_epoch_windows must be null or a whole number >= 1, got {min_epoch_windows!r}")
+        self.min_epoch_windows = None if min_epoch_windows is None else int(min_epoch_windows)
         # horizon 0: the target is on the window's last row (a static map, task=coefficients)
         if not isinstance(horizon, (int, np.integer)) or horizon < 0:
             raise ConfigError(f"data.horizon must be a whole number >= 0, got {horizon!r}")
@@ -571,6 +583,8 @@ class SortieDataModule(L.LightningDataModule):
         segment_sortie = np.array([k for k, s in enumerate(sorties) for _ in s.segments], dtype=np.int64)
         # A training sample with a rollout spans its window and the rollout's rows after it.
         rollout = max(self.rollout_rows - 1, 0) if split == "train" else 0
+        if split == "train" and self.stride > 1 and self.min_epoch_windows is not None:
+            self._lower_stride(lambda stride: len(window_starts(segments, self.window + rollout, self.horizon, stride)))
         starts = window_starts(segments, self.window + rollout, self.horizon, self.stride if split == "train" else 1)
         if len(starts) == 0:
             needed = self.window + rollout + self.horizon
@@ -583,6 +597,18 @@ class SortieDataModule(L.LightningDataModule):
                 f"{needed} continuous samples ({needed / self._fs_hz:.3g} s at {self._fs_hz:g} Hz), but the longest "
                 f"segment holds {int(longest[k])} samples{where}; shorten data.window or check the sorties' gaps")
         return _Split(split, sorties, offsets, segments, segment_sortie, starts)
+
+    def _lower_stride(self, count) -> None:
+        """``min_epoch_windows``: the largest stride up to ``data.stride`` whose epoch holds at least
+        that many training windows (1 where even all of them are fewer); ``count(stride)``: how
+        many an epoch holds at that stride."""
+        given = self.stride
+        while self.stride > 1 and count(self.stride) < self.min_epoch_windows:
+            self.stride -= 1
+        if self.stride < given:
+            log.info("data.stride lowered from %d to %d: at %d an epoch would hold %d of the %d training windows, "
+                     "fewer than data.min_epoch_windows=%d", given, self.stride, given, count(given), count(1),
+                     self.min_epoch_windows)
 
     def _fit(self, train: _Split) -> Normalizer:
         """Statistics over the training segments' rows only (features) and over the targets the
