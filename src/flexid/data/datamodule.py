@@ -583,9 +583,12 @@ class SortieDataModule(L.LightningDataModule):
         segment_sortie = np.array([k for k, s in enumerate(sorties) for _ in s.segments], dtype=np.int64)
         # A training sample with a rollout spans its window and the rollout's rows after it.
         rollout = max(self.rollout_rows - 1, 0) if split == "train" else 0
-        if split == "train" and self.stride > 1 and self.min_epoch_windows is not None:
-            self._lower_stride(lambda stride: len(window_starts(segments, self.window + rollout, self.horizon, stride)))
-        starts = window_starts(segments, self.window + rollout, self.horizon, self.stride if split == "train" else 1)
+        def starts_at(stride: int) -> np.ndarray:
+            return window_starts(segments, self.window + rollout, self.horizon, stride)
+
+        starts = starts_at(self.stride if split == "train" else 1)
+        if split == "train" and self.min_epoch_windows is not None:
+            starts = self._lower_stride(starts_at, starts)
         if len(starts) == 0:
             needed = self.window + rollout + self.horizon
             longest = segments[:, 1] - segments[:, 0] if len(segments) else np.zeros(1, dtype=np.int64)
@@ -598,17 +601,19 @@ class SortieDataModule(L.LightningDataModule):
                 f"segment holds {int(longest[k])} samples{where}; shorten data.window or check the sorties' gaps")
         return _Split(split, sorties, offsets, segments, segment_sortie, starts)
 
-    def _lower_stride(self, count) -> None:
-        """``min_epoch_windows``: the largest stride up to ``data.stride`` whose epoch holds at least
-        that many training windows (1 where even all of them are fewer); ``count(stride)``: how
-        many an epoch holds at that stride."""
-        given = self.stride
-        while self.stride > 1 and count(self.stride) < self.min_epoch_windows:
+    def _lower_stride(self, starts_at, starts: np.ndarray) -> np.ndarray:
+        """``min_epoch_windows``: the training window starts at the largest stride up to
+        ``data.stride`` whose epoch holds at least that many (stride 1 where even all of them are
+        fewer); ``starts`` are those at ``data.stride``, ``starts_at(stride)`` gives them at another."""
+        given, at_given = self.stride, len(starts)
+        while self.stride > 1 and len(starts) < self.min_epoch_windows:
             self.stride -= 1
+            starts = starts_at(self.stride)
         if self.stride < given:
             log.info("data.stride lowered from %d to %d: at %d an epoch would hold %d of the %d training windows, "
-                     "fewer than data.min_epoch_windows=%d", given, self.stride, given, count(given), count(1),
-                     self.min_epoch_windows)
+                     "fewer than data.min_epoch_windows=%d", given, self.stride, given, at_given,
+                     len(starts_at(1)), self.min_epoch_windows)
+        return starts
 
     def _fit(self, train: _Split) -> Normalizer:
         """Statistics over the training segments' rows only (features) and over the targets the
