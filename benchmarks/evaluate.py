@@ -21,7 +21,7 @@ import torch
 from flexid.data.channels import load_channel_set
 from flexid.data.normalization import Normalizer
 from flexid.data.windows import window_starts
-from flexid.evaluation.free_run import free_run, one_step
+from flexid.evaluation.free_run import column_major, free_run, one_step
 from flexid.evaluation.predictors import Persistence
 from flexid.models.ffnn import FFNN
 from flexid.models.linear import LinearARX
@@ -81,7 +81,7 @@ def main() -> None:
         if isinstance(net, LSTMNet):  # flexid-evaluate's lstm_state=stream (auto when they agree)
             predictors = {label: net, f"{label}, streaming": StreamingLSTM(net)} | dict(list(predictors.items())[1:])
         for name, predictor in predictors.items():
-            seconds = time_predictor(predictor, rows, window, feedback)
+            seconds = time_predictor(column_major(predictor), rows, window, feedback)  # as flexid-evaluate does
             name = name if name.startswith(label) else f"  {name} (window {window})"
             print(f"{name:<34} {window:>6} " + " ".join(f"{s:>16.2f}s" for s in seconds.values())
                   + f" {sum(seconds.values()):>7.1f}s")

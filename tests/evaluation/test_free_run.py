@@ -11,9 +11,10 @@ import flexid.evaluation.free_run as free_run_module
 import flexid.training.rollout as rollout_module
 from flexid.data.normalization import Normalizer
 from flexid.errors import ConfigError
-from flexid.evaluation.free_run import free_run, one_step
+from flexid.evaluation.free_run import column_major, free_run, one_step
 from flexid.evaluation.predictors import Persistence
-from flexid.models.linear import LinearARX
+from flexid.models.ffnn import FFNN
+from flexid.models.linear import LinearARX, LinearSkip
 from flexid.models.lstm import LSTMNet
 from flexid.training.rollout import Feedback, LSTMPipeline, WindowStepper
 
@@ -204,3 +205,22 @@ def test_a_fed_back_heading_stays_on_the_unit_circle():
     feedback = Feedback(norm, [1, 2], [True])
     row = feedback.next_row(torch.zeros(1, 3), torch.tensor([[0.6, 0.9]]))  # |(sin, cos)| = 1.08
     assert torch.allclose(row[0, 1:].norm(), torch.tensor(1.0)) and row[0, 0] == 0.0
+
+
+def test_column_major_weights_predict_what_the_trained_layout_predicts():
+    # flexid-evaluate stores every weight matrix column by column (faster one-row products): the
+    # values and shapes are the trained ones, and so is every prediction, to float rounding.
+    torch.manual_seed(3)
+    norm = dyadic_normalizer(3, "increment")
+    feedback = Feedback(norm, [0, 1, 2], [False, False])
+    skip = LinearSkip(LinearARX(3, 2, 3), FFNN(3, 2, 3, hidden_sizes=(8,)))
+    for parameter in skip.network.parameters():  # the skip starts its network's output at zero
+        torch.nn.init.normal_(parameter, std=0.3)
+    rows, starts = torch.randn(60, 3), np.array([0, 7, 30])
+    for model, window in [(skip.eval(), 2), (LSTMNet(3, 4, 3, hidden_size=6).eval(), 4)]:
+        before = [p.detach().clone() for p in model.parameters()]
+        expected = free_run(model, rows, starts, 20, window, feedback)
+        column_major(model)
+        for old, new in zip(before, model.parameters()):
+            assert torch.equal(old, new) and (new.dim() < 2 or new.stride() == (1, new.shape[0]))
+        assert np.allclose(free_run(model, rows, starts, 20, window, feedback), expected, atol=1e-5)

@@ -25,6 +25,27 @@ def increment_normalizer(mean, std, increment_std) -> Normalizer:
     return norm
 
 
+def test_feedback_maps_predictions_as_the_normalizer_does():
+    # Feedback gathers the statistics once for a rollout's every step; it must stay the
+    # normaliser's own map: increments added to the last row's state, a heading pair among the
+    # targets put back on the unit circle, a target with no input column not fed back.
+    torch.manual_seed(2)
+    features, targets = ["u", "x1", "psi_sin", "psi_cos", "x2"], ["x1", "psi_sin", "psi_cos", "x2", "z"]
+    norm = Normalizer(5, 5, features, targets, target_mode="increment").double()
+    norm.feature_mean[:], norm.feature_std[:] = torch.tensor([0.1, -0.2, 0.0, 0.0, 3.0]), torch.tensor([1.5, 0.7, 1, 1, 2.0])
+    norm.target_mean[:], norm.target_std[:] = torch.tensor([0.01, 0, 0, -0.02, 4.0]), torch.tensor([0.05, 0.1, 0.1, 0.2, 3.0])
+    norm.target_source = torch.tensor([1, 2, 3, 4, 0])  # z's "state" is u: any column, never fed back
+    feedback = Feedback(norm, [1, 2, 3, 4, -1], [False, True, False, False])
+    last, y, measured = (torch.randn(6, 5, dtype=torch.float64) for _ in range(3))
+    absolute = feedback.absolute(last, y)
+    assert torch.allclose(absolute, norm.absolute_targets(last[:, None], y))
+    heading = absolute[:, 1:3] / absolute[:, 1:3].norm(dim=1, keepdim=True)
+    fed = torch.cat([absolute[:, :1], heading, absolute[:, 3:4]], dim=1)  # x1, psi_sin, psi_cos, x2
+    expected = measured.clone()
+    expected[:, 1:5] = (fed - norm.feature_mean[1:5]) / norm.feature_std[1:5]
+    assert torch.allclose(feedback.next_row(measured, absolute), expected)
+
+
 def test_the_simulation_loss_gradient_matches_finite_differences():
     torch.manual_seed(0)
     norm = increment_normalizer([0.1, -0.2, 0.3], [1.5, 0.7, 2.0], [0.05, 0.2])

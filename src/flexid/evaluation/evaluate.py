@@ -33,7 +33,7 @@ from flexid.data.sortie import SortieWarning
 from flexid.data.sortie_file import read_sortie
 from flexid.data.windows import window_starts
 from flexid.errors import ConfigError, MissingChannelsError
-from flexid.evaluation.free_run import free_run, one_step, streaming_disagreement
+from flexid.evaluation.free_run import column_major, free_run, one_step, streaming_disagreement
 from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, errors, skill
 from flexid.evaluation.predictors import Persistence
 from flexid.models.linear import LinearARX, NormalEquations
@@ -560,6 +560,8 @@ def evaluate(cfg: DictConfig) -> Evaluation:
         predictors["network"] = _lstm_network(module.model, str(cfg.lstm_state), rows,
                                               np.concatenate([s.measured for s in sorties]), one_step_starts, window,
                                               horizon, feedback, longest, notes)
+    for predictor in predictors.values():
+        column_major(predictor)
     metric_rows, horizon_rows, maneuver_rows, traces = [], [], [], {}
     for mode in plans[0]:
         starts = np.concatenate([plan[mode][0] + offset for plan, offset in zip(plans, offsets)])

@@ -21,6 +21,20 @@ from flexid.training import rollout
 from flexid.training.rollout import Feedback, StreamingLSTM, windows_at
 
 
+def column_major(model: nn.Module) -> nn.Module:
+    """``model`` (in place) with every weight matrix stored column by column: the same values
+    and shapes, a transposed copy viewed back. A linear layer multiplies by its weight's
+    transpose, which is then contiguous, and at the few rows of a free-run step MKL's product
+    takes about half the time (800 x 200: 8 against 13 µs a call, two threads), the same at
+    thousands of rows. A whole-segment free-run is a loop of such calls. For evaluation: the
+    weights are not trained on afterwards."""
+    with torch.no_grad():
+        for parameter in model.parameters():
+            if parameter.dim() == 2:
+                parameter.data = parameter.data.t().contiguous().t()
+    return model
+
+
 def _streaming_one_step(net: LSTMNet | LinearSkip, rows: torch.Tensor, starts: np.ndarray, window: int,
                         batch_size: int = 4096) -> torch.Tensor:
     """Normalised predictions of every window, the state carried along each run of consecutive
@@ -44,7 +58,7 @@ def _runs(starts) -> list[np.ndarray]:
     return [run for run in np.split(starts, np.flatnonzero(np.diff(starts) != 1) + 1) if len(run)]
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def one_step(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, window: int, feedback: Feedback,
              batch_size: int = 4096) -> np.ndarray:
     """Measured windows → the predicted outputs at each window's target row (``horizon`` rows
@@ -61,7 +75,7 @@ def one_step(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, windo
     return torch.cat(out).numpy()
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def free_run(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, steps: np.ndarray | int,
              window: int, feedback: Feedback) -> np.ndarray:
     """:func:`flexid.training.rollout.free_run` (the code a simulation-error loss trains
@@ -79,7 +93,7 @@ def free_run(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, steps
     return rollout.free_run(predictor, rows, starts, steps, window, feedback).numpy()
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def streaming_disagreement(net: LSTMNet | LinearSkip, rows: torch.Tensor, measured: np.ndarray, one_step_starts: np.ndarray,
                            window: int, horizon: int, feedback: Feedback, free_run_steps: int, samples: int = 2000,
                            trajectories: int = 8) -> dict[str, float]:

@@ -48,7 +48,7 @@ class LinearActivationLSTM(nn.Module):
 
     def step(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """One time step for every layer: ``x`` ``(batch, input_size)``, ``state`` = ``(h, c)``,
-        each ``(num_layers, batch, hidden_size)`` as ``nn.LSTM`` has it; returns the new state."""
+        each indexed by layer (:meth:`LSTMNet.step`); returns the new state."""
         h, c = state
         hs, cs, layer_input = [], [], x
         for k, (input_map, hidden_map) in enumerate(zip(self.input_maps, self.hidden_maps)):
@@ -56,7 +56,7 @@ class LinearActivationLSTM(nn.Module):
             hs.append(h_k)
             cs.append(c_k)
             layer_input = h_k
-        return torch.stack(hs), torch.stack(cs)
+        return tuple(hs), tuple(cs)
 
 
 class LSTMNet(nn.Module):
@@ -105,8 +105,11 @@ class LSTMNet(nn.Module):
 
     def step(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """Advance the stacked LSTM by one row: ``x`` ``(batch, input_size)``, ``state`` ``(h, c)``
-        each ``(num_layers, batch, hidden_size)``; returns the new state. ``head(h[-1])`` after
-        ``window`` steps from a zero state is :meth:`forward` of that window (free-run uses it).
+        each indexed by layer, ``(batch, hidden_size)`` a layer (a ``(num_layers, batch,
+        hidden_size)`` tensor as ``nn.LSTM`` has it will do); returns the new state as tuples of
+        the layers' tensors (stacking them would cost a call each step of a free-run loop).
+        ``head(h[-1])`` after ``window`` steps from a zero state is :meth:`forward` of that
+        window (free-run uses it).
         """
         if isinstance(self.lstm, LinearActivationLSTM):
             return self.lstm.step(x, state)
@@ -121,4 +124,4 @@ class LSTMNet(nn.Module):
                                    getattr(self.lstm, f"bias_hh_l{k}"))
             hs.append(x)
             cs.append(c)
-        return torch.stack(hs), torch.stack(cs)
+        return tuple(hs), tuple(cs)

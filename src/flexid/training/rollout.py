@@ -65,6 +65,16 @@ class Feedback:
         self.fed_features = index[self.fed_targets]
         self.fed_mean = normalizer.feature_mean[self.fed_features]
         self.fed_std = normalizer.feature_std[self.fed_features]
+        # A rollout calls absolute() and fed_states() once per step for a handful of rows, where
+        # each torch call costs microseconds whatever its size: the statistics they need are
+        # gathered here once, and each map is a multiply-add or two.
+        self._target_offset, self._source = normalizer.target_mean, None
+        if normalizer.target_mode == "increment":  # + the window's last state, denormalised
+            self._source = normalizer.target_source
+            self._source_std = normalizer.feature_std[self._source]
+            self._target_offset = normalizer.target_mean + normalizer.feature_mean[self._source]
+        self._all_fed = torch.equal(self.fed_targets, torch.arange(len(index)))
+        self._fed_scale, self._fed_shift = 1.0 / self.fed_std, -self.fed_mean / self.fed_std
         # (sin, cos) target columns of the wrapping outputs, as positions among the fed targets
         sines, k = [], 0
         for wraps in self.wrapping:
@@ -73,9 +83,7 @@ class Feedback:
             k += 2 if wraps else 1
         position = {int(t): i for i, t in enumerate(self.fed_targets)}
         fed_pairs = [(position[s], position[s + 1]) for s in sines if s in position and s + 1 in position]
-        self.fed_sines = torch.as_tensor([a for a, _ in fed_pairs], dtype=torch.long)
-        self.fed_cosines = torch.as_tensor([b for _, b in fed_pairs], dtype=torch.long)
-        self._fed_pairs = torch.cat([self.fed_sines, self.fed_cosines])
+        self._fed_pairs = torch.as_tensor(fed_pairs, dtype=torch.long).flatten()  # sin, cos, sin, cos, ...
 
     @classmethod
     def of(cls, normalizer: Normalizer, wrapping: Sequence[bool]) -> "Feedback":
@@ -91,7 +99,10 @@ class Feedback:
     def absolute(self, last_row: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """Physical targets (sin, cos pairs kept) from normalised predictions ``y``; ``last_row``
         is the window's last normalised row (increment mode adds its state)."""
-        return self.normalizer.absolute_targets(last_row[:, None, :], y)
+        absolute = torch.addcmul(self._target_offset, y, self.normalizer.target_std)
+        if self._source is None:
+            return absolute
+        return torch.addcmul(absolute, last_row.index_select(1, self._source), self._source_std)
 
     def outputs(self, absolute: torch.Tensor) -> torch.Tensor:
         """One column per output, heading in degrees; any leading dimensions."""
@@ -102,12 +113,12 @@ class Feedback:
         """The normalised state columns a prediction puts into the next row, ``(batch, n_fed)``
         in the order of ``fed_features``; (sin, cos) pairs on the unit circle first. Out of
         place, so autograd runs through it."""
-        states = absolute.index_select(1, self.fed_targets)
-        if len(self.fed_sines):
-            sines, cosines = states.index_select(1, self.fed_sines), states.index_select(1, self.fed_cosines)
-            radius = torch.hypot(sines, cosines).clamp_min(1e-12)
-            states = states.index_copy(1, self._fed_pairs, torch.cat([sines / radius, cosines / radius], dim=1))
-        return (states - self.fed_mean) / self.fed_std
+        states = absolute if self._all_fed else absolute.index_select(1, self.fed_targets)
+        if len(self._fed_pairs):
+            pairs = states.index_select(1, self._fed_pairs).view(len(states), -1, 2)
+            on_circle = pairs / torch.linalg.vector_norm(pairs, dim=2, keepdim=True).clamp_min(1e-12)
+            states = states.index_copy(1, self._fed_pairs, on_circle.flatten(1))
+        return torch.addcmul(self._fed_shift, states, self._fed_scale)
 
     def next_row(self, measured_row: torch.Tensor, absolute: torch.Tensor) -> torch.Tensor:
         """The measured row with its state columns replaced by the (normalised) predictions."""
@@ -148,16 +159,17 @@ class LSTMPipeline:
 
     def start(self, windows: torch.Tensor) -> None:
         self.batch = windows.shape[0]
-        shape = (self.net.num_layers, self.batch * self.window, self.net.hidden_size)
-        self.h, self.c = windows.new_zeros(shape), windows.new_zeros(shape)
+        shape = (self.batch * self.window, self.net.hidden_size)
+        self.h = tuple(windows.new_zeros(shape) for _ in range(self.net.num_layers))
+        self.c = tuple(windows.new_zeros(shape) for _ in range(self.net.num_layers))
         self.rows_seen = 0
         for k in range(self.window):
             self.push(windows[:, k])
 
     def push(self, row: torch.Tensor) -> None:
         slot = self.rows_seen % self.window
-        for state in (self.h, self.c):  # the recurrence starting at this row starts from zero
-            state.view(state.shape[0], self.batch, self.window, -1)[:, :, slot] = 0.0
+        for state in (*self.h, *self.c):  # the recurrence starting at this row starts from zero
+            state.view(self.batch, self.window, -1)[:, slot] = 0.0
         self.h, self.c = self.net.step(row.repeat_interleave(self.window, dim=0), (self.h, self.c))
         self.rows_seen += 1
 
@@ -200,8 +212,8 @@ class StreamingStepper:
         self.linear = WindowStepper(net.linear) if isinstance(net, LinearSkip) else None
 
     def start(self, windows: torch.Tensor) -> None:
-        shape = (self.net.num_layers, windows.shape[0], self.net.hidden_size)
-        state = (windows.new_zeros(shape), windows.new_zeros(shape))
+        zeros = (windows.new_zeros(windows.shape[0], self.net.hidden_size),) * self.net.num_layers
+        state = (zeros, zeros)
         for k in range(windows.shape[1]):
             state = self.net.step(windows[:, k], state)
         self.h, self.c = state
@@ -282,9 +294,9 @@ def free_run(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, steps
     n_steps = int(steps.max()) if len(starts) else 0
     if n_steps == 0:
         return np.full((len(starts), 0, len(feedback.wrapping)), np.nan)
-    # Row landed on at each step, (steps, trajectories): finished trajectories read a clamped row,
-    # and their further predictions are dropped.
-    landed = torch.clamp(starts[None, :] + window + torch.arange(n_steps)[:, None], max=len(rows) - 1)
+    # Rows landed on, one (trajectories,) index per step: finished trajectories read a clamped
+    # row, and their further predictions are dropped.
+    landed = torch.clamp(starts[None, :] + window + torch.arange(n_steps)[:, None], max=len(rows) - 1).unbind(0)
     _, absolute = rollout(stepper_for(predictor, window), feedback, windows_at(rows, starts, window),
                           lambda k: rows.index_select(0, landed[k]), n_steps)
     out = feedback.outputs(absolute.transpose(0, 1))
