@@ -26,13 +26,13 @@ DEMO := outputs/demo
 # each picking its best epoch by the 5-s free-run on the validation sortie. A rollout costs one
 # network call per step, so each epoch sees every 10th (FFNN) or 20th (LSTM) training window:
 # all of the training flights, thinned. The FFNN is the best_ffnn recipe cut to its first
-# epoch of full 3-s rollouts (its best on the validation sortie): a 3-row window over a
-# least-squares ARX trained with it, increment targets. The LSTM is the best_lstm recipe cut the
-# same way: the same structure with a 1 x 64 LSTM over the ARX, its state carried from a 3-row
-# burn-in, those 3 rows' states estimated from 20 by its start encoder (about three minutes on
-# two cores). The third run is the linear baseline trained as the
-# FFNN is (experiment=linear_output_error, cut to 4 epochs too): the best linear model in
-# free-run, which the networks have to beat beside persistence and the least-squares ARX.
+# epoch of full 5-s rollouts (its best on the validation sortie): the network over a
+# least-squares ARX trained with it, stepping on 3 rows whose states a start encoder estimates
+# from a 20-row window, increment targets. The LSTM is the best_lstm recipe cut the same way:
+# the same structure with a 1 x 64 LSTM and 3-s rollouts. The third run is the linear baseline
+# trained as the FFNN is (experiment=linear_output_error, cut to 4 epochs too): the best linear
+# model in free-run, which the networks have to beat beside persistence and the least-squares
+# ARX (about ten minutes on two cores in all).
 demo: $(STAMP)
 	@test -f $(CAMPAIGN)/manifest.yaml || $(BIN)/flexid-simulate out_dir=$(CAMPAIGN)
 	$(BIN)/flexid-data inspect --brief $(CAMPAIGN)
