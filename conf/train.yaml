@@ -36,6 +36,11 @@ validation:
   horizons_s: [1.0, 5.0]
   start_every_s: 2.0
   max_trajectories: 256
+  # true: every whole validation segment free-run too, each epoch (a few seconds), logging
+  # val/rmse_norm_free_run_segment/mean and val/rmse_norm_free_run_<longest>s_bounded/mean: the
+  # longest horizon's error, plus 1000 where the segments drift further than holding their
+  # initial state. The recipes pick their best epoch by it.
+  segments: false
 # true: the network (model=ffnn, narx or lstm) learns the residual of a least-squares ARX of its
 # own window (linear + neural, the RBF study's hybrid HMLP): the ARX is fitted on the training
 # windows before training, the network's output layer starts at zero. The ARX is kept fixed

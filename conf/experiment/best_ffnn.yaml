@@ -35,5 +35,14 @@ data:
 loss:
   horizon_s: 5.0
   curriculum_epochs: 4
+# The best epoch: the best by the 5-s error among those whose whole validation segments stay
+# within the error of holding their initial state (validation.segments). By the 5-s error alone
+# the 10-epoch run took its 10th epoch, which drifted over the validation sortie's whole
+# segments (7.9) as over the held-out ones (8.9).
+validation:
+  segments: true
+optimized_metric: val/rmse_norm_free_run_5s_bounded/mean
+optim:
+  monitor: val/rmse_norm_free_run_5s/mean   # the plateau schedule: the plain 5-s error
 trainer:
   max_epochs: 10

@@ -21,5 +21,11 @@ data:
 loss:
   horizon_s: 5.0
   curriculum_epochs: 4
+# The best epoch chosen as best_ffnn's is (validation.segments).
+validation:
+  segments: true
+optimized_metric: val/rmse_norm_free_run_5s_bounded/mean
+optim:
+  monitor: val/rmse_norm_free_run_5s/mean   # the plateau schedule: the plain 5-s error
 trainer:
   max_epochs: 10

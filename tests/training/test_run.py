@@ -30,6 +30,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 import flexid.training.run
 from flexid.config import CONFIG_MODULE
 from flexid.data.channels import load_channel_set
+from flexid.evaluation.metrics import errors
 from flexid.training.run import load_checkpoint, train
 from tests.helpers.campaign import random_walk_frame, write_campaign
 from tests.helpers.cli import one_line_error
@@ -244,6 +245,30 @@ def test_the_simulation_loss_trains_through_the_rollout_and_selects_by_free_run(
         assert np.isfinite(metrics[f"{key}/mean"])
     mean = np.mean([metrics[f"val/rmse_norm_free_run_0.5s/{name}"] for name in outputs])
     assert metrics["val/rmse_norm_free_run_0.5s/mean"] == pytest.approx(mean)
+    assert (tmp_path / "run" / "checkpoints" / "best-epoch000.ckpt").is_file()
+
+
+def test_validation_segments_rank_epochs_that_drift_over_minutes_last(campaign, tmp_path):
+    # validation.segments: the whole validation segments free-run every epoch, and the bounded
+    # metric is the 0.5-s error, plus the penalty where they drift further than holding each
+    # segment's initial state (computed here from the rows themselves).
+    from flexid.training.module import DRIFT_PENALTY
+
+    metrics, module = train_in_process(tmp_path / "run", campaign, "debug=fast", "loss=simulation", "loss.horizon_s=0.3",
+                                       "validation.horizons_s=[0.5]", "validation.segments=true",
+                                       "optimized_metric=val/rmse_norm_free_run_0.5s_bounded/mean")
+    rows, segments = module.trainer.datamodule.split_rows("validation")
+    measured = load_channel_set("eolo").decode_targets(
+        module.normalizer.denormalize_inputs(rows)[:, list(module.feedback.fed_features)].numpy()).to_numpy()
+    std = module.hparams["run_info"]["output_std"]
+    wraps = [name == "psi_deg" for name in module.outputs]
+    held = np.concatenate([errors(measured[a + 1:b], np.broadcast_to(measured[a], (b - a - 1, 13)), wraps)
+                           for a, b in segments])
+    holding = (np.sqrt((held ** 2).mean(axis=0)) / np.array([std[n] for n in module.outputs])).mean()
+    segment, bounded = metrics["val/rmse_norm_free_run_segment/mean"], metrics["val/rmse_norm_free_run_0.5s_bounded/mean"]
+    assert np.isfinite(segment) and holding > 0
+    penalty = DRIFT_PENALTY if segment > holding else 0.0
+    assert bounded == pytest.approx(metrics["val/rmse_norm_free_run_0.5s/mean"] + penalty)
     assert (tmp_path / "run" / "checkpoints" / "best-epoch000.ckpt").is_file()
 
 

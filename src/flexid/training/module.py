@@ -39,6 +39,11 @@ from flexid.training.rollout import (Feedback, SequenceLoss, SimulationLoss, Str
 
 log = logging.getLogger(__name__)
 
+# Added to the bounded free-run metric of an epoch whose whole-segment free-run drifts further
+# than holding the initial state: far beyond any free-run error of a model worth keeping (RMSE
+# over training std, about 0.1 to 1), so every epoch that stays on course ranks first.
+DRIFT_PENALTY = 1000.0
+
 
 def wrapped_error_deg(error: torch.Tensor) -> torch.Tensor:
     return torch.remainder(error + 180.0, 360.0) - 180.0
@@ -57,7 +62,8 @@ class IdentificationModule(L.LightningModule):
     checkpoint's hyper-parameters so a run can be rebuilt from the checkpoint alone.
     ``window``: rows per sample (a rollout's first window). ``validation``: the free-run
     checks of each validation epoch, ``{"horizons_s": [...], "start_every_s": s,
-    "max_trajectories": n}`` (None: none).
+    "max_trajectories": n, "segments": bool}`` (None: none; ``segments``: whole segments too,
+    :meth:`_log_segment_bound`).
     """
 
     def __init__(self, model: nn.Module, normalizer: Normalizer, outputs: Sequence[str],
@@ -71,6 +77,7 @@ class IdentificationModule(L.LightningModule):
         self._feedback: Feedback | None = None
         self._loss_weights: dict[torch.device, torch.Tensor | None] = {}  # _fed_weights, per device
         self._validation_rows = None
+        self._held_segment_error: float | None = None  # validation.segments' bound, computed once
         self.levenberg_marquardt = levenberg_marquardt
         self.automatic_optimization = levenberg_marquardt is None
         self.lm_mu = levenberg_marquardt.mu if levenberg_marquardt else None
@@ -288,6 +295,11 @@ class IdentificationModule(L.LightningModule):
         a simulation loss and as flexid-evaluate runs it where its check allows."""
         predictor = StreamingLSTM(self.model) if is_recurrent(self.model) else self.model
         predicted = free_run(predictor, rows.to(self.device), starts, steps, self.window, self.feedback).double().cpu()
+        return self._rmse_norm(predicted, measured, starts)
+
+    def _rmse_norm(self, predicted: torch.Tensor, measured: torch.Tensor, starts: np.ndarray) -> dict[str, float]:
+        """:meth:`free_run_rmse_norm` of trajectories ``predicted`` ``(len(starts), steps,
+        n_outputs)`` in physical units, NaN past each one's own length."""
         # rows past a trajectory's own length are clamped; its predictions there are NaN, unscored
         rows_landed = torch.as_tensor(starts)[:, None] + self.window + torch.arange(predicted.shape[1])
         truth = measured[rows_landed.clamp(max=len(measured) - 1)].double()
@@ -314,6 +326,7 @@ class IdentificationModule(L.LightningModule):
         every = max(1, round(float(self.validation.get("start_every_s", 2.0)) * fs_hz))
         cap = int(self.validation.get("max_trajectories", 256))
         horizons = [float(h) for h in self.validation.get("horizons_s", (1.0, 5.0))]
+        longest = None
         for seconds in horizons:
             steps = max(1, round(seconds * fs_hz))
             starts = window_starts(segments, self.window, steps, every)
@@ -325,6 +338,33 @@ class IdentificationModule(L.LightningModule):
             for name, value in self.free_run_rmse_norm(rows, measured, starts, steps).items():
                 self.log(f"{key}/{name}", value, prog_bar=name == "mean" and seconds == max(horizons),
                          rank_zero_only=True)
+                if name == "mean" and seconds == max(horizons):
+                    longest = (key, value)
+        if self.validation.get("segments") and longest is not None:
+            self._log_segment_bound(*longest)
+
+    def _log_segment_bound(self, key: str, longest_error: float) -> None:
+        """``validation.segments``: the free-run over every whole validation segment, each epoch
+        (``val/rmse_norm_free_run_segment/mean``), and ``<key>_bounded/mean``: the longest
+        horizon's error where that free-run stays within the error of holding each segment's
+        initial state (persistence over the segment), that plus :data:`DRIFT_PENALTY` where it
+        drifts further. A model picked by it is the best one over seconds among the epochs
+        that stay on course over minutes; one that drifts is picked only where every epoch does.
+        On the default campaign the best epoch by the 5-s error alone drifted over the held-out
+        sortie's 13 minutes, and over the validation sortie's just as much (README, "Recipes")."""
+        segment = self.segment_free_run(self.trainer.datamodule)
+        if segment is None:
+            return
+        if self._held_segment_error is None:
+            rows, measured, segments = self._validation_data(self.trainer.datamodule)
+            long_enough = segments[segments[:, 1] - segments[:, 0] > self.window]
+            starts, steps = long_enough[:, 0], long_enough[:, 1] - long_enough[:, 0] - self.window
+            held = measured[torch.as_tensor(starts) + self.window - 1].double()[:, None, :].repeat(1, int(steps.max()), 1)
+            held[torch.arange(held.shape[1])[None, :] >= torch.as_tensor(steps)[:, None]] = float("nan")
+            self._held_segment_error = self._rmse_norm(held, measured, starts)["mean"]
+        drifts = not segment["mean"] <= self._held_segment_error  # NaN and inf drift too
+        self.log("val/rmse_norm_free_run_segment/mean", segment["mean"], rank_zero_only=True)
+        self.log(f"{key}_bounded/mean", longest_error + (DRIFT_PENALTY if drifts else 0.0), rank_zero_only=True)
 
     def segment_free_run(self, datamodule) -> dict[str, float] | None:
         """Free-run over every whole validation segment (the stability check at the end of
