@@ -356,9 +356,8 @@ class IdentificationModule(L.LightningModule):
         if segment is None:
             return
         if self._held_segment_error is None:
-            rows, measured, segments = self._validation_data(self.trainer.datamodule)
-            long_enough = segments[segments[:, 1] - segments[:, 0] > self.window]
-            starts, steps = long_enough[:, 0], long_enough[:, 1] - long_enough[:, 0] - self.window
+            _, measured, segments = self._validation_data(self.trainer.datamodule)
+            starts, steps = self._whole_segments(segments)
             held = measured[torch.as_tensor(starts) + self.window - 1].double()[:, None, :].repeat(1, int(steps.max()), 1)
             held[torch.arange(held.shape[1])[None, :] >= torch.as_tensor(steps)[:, None]] = float("nan")
             self._held_segment_error = self._rmse_norm(held, measured, starts)["mean"]
@@ -374,11 +373,15 @@ class IdentificationModule(L.LightningModule):
         if data is None:
             return None
         rows, measured, segments = data
-        long_enough = segments[segments[:, 1] - segments[:, 0] > self.window]
-        if not len(long_enough):
+        starts, steps = self._whole_segments(segments)
+        if not len(starts):
             return None
-        return self.free_run_rmse_norm(rows, measured, long_enough[:, 0],
-                                       long_enough[:, 1] - long_enough[:, 0] - self.window)
+        return self.free_run_rmse_norm(rows, measured, starts, steps)
+
+    def _whole_segments(self, segments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Free-run starts and steps that span every segment longer than a window, each whole."""
+        long_enough = segments[segments[:, 1] - segments[:, 0] > self.window]
+        return long_enough[:, 0], long_enough[:, 1] - long_enough[:, 0] - self.window
 
     def on_test_epoch_end(self):
         self._log_channel_metrics("test")
