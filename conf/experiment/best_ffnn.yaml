@@ -9,7 +9,7 @@
 # recipe (a 3-row window, no encoder, 3-s rollouts), 4-epoch cuts held-out (README, "Recipes"):
 # one-step level with the tuned 20-lag ARX instead of 6 % behind it, whole segments 0.43-0.44
 # with three seeds instead of 0.54-2.1, better in every column on the rigid-only set (its
-# segments 0.72 instead of 10.7), for 5-8 % at 1 s and 5 s on the full set. The encoder with
+# segments 0.72 instead of 10.7), for 3-14 % at 1 s and 5 s on the full set. The encoder with
 # 3-s rollouts ran away over minutes on the held-out sortie flown slower than any training one
 # (four runs of six); 5-s rollouts teach the dynamics to stay on course there. With the ARX kept
 # fixed (train_linear_skip=false) the rigid-only model ran away, its least-squares ARX's
