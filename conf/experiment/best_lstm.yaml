@@ -35,6 +35,13 @@ data:
 loss:
   horizon_s: 3.0
   curriculum_epochs: 4
+# The best epoch chosen as best_ffnn's is: by the 5-s error among the epochs bounded over whole
+# validation segments (validation.segments).
+validation:
+  segments: true
+optimized_metric: val/rmse_norm_free_run_5s_bounded/mean
+optim:
+  monitor: val/rmse_norm_free_run_5s/mean   # the plateau schedule: the plain 5-s error
 trainer:
   max_epochs: 10
   gradient_clip_val: 1.0
