@@ -335,11 +335,12 @@ class IdentificationModule(L.LightningModule):
             if not len(starts):
                 continue
             key = f"val/rmse_norm_free_run_{seconds:g}s"
-            for name, value in self.free_run_rmse_norm(rows, measured, starts, steps).items():
+            scores = self.free_run_rmse_norm(rows, measured, starts, steps)
+            for name, value in scores.items():
                 self.log(f"{key}/{name}", value, prog_bar=name == "mean" and seconds == max(horizons),
                          rank_zero_only=True)
-                if name == "mean" and seconds == max(horizons):
-                    longest = (key, value)
+            if seconds == max(horizons):
+                longest = (key, scores["mean"])
         if self.validation.get("segments") and longest is not None:
             self._log_segment_bound(*longest)
 
