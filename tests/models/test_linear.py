@@ -77,3 +77,11 @@ def test_the_normal_equations_of_runs_of_rows_are_those_of_their_windows():
     assert streamed.count == expected.count == 36 + 21
     for name in ("gram", "cross", "target_squares"):
         torch.testing.assert_close(getattr(streamed, name), getattr(expected, name), rtol=1e-12, atol=1e-9)
+    # the same rows with other targets: the Gram matrix handed over, the rest summed anew
+    other = [(r, 2.0 * y + 1.0) for r, y in runs]
+    reused, anew = NormalEquations.of_runs(other, window, gram=streamed.gram), NormalEquations.of_runs(other, window)
+    assert reused.gram is streamed.gram and reused.count == anew.count
+    for name in ("cross", "target_squares"):
+        assert torch.equal(getattr(reused, name), getattr(anew, name))
+    with pytest.raises(ValueError, match="of 57 windows of 15 regressors, these runs have 36 of 15"):
+        NormalEquations.of_runs(runs[:1], window, gram=streamed.gram)  # another run's rows

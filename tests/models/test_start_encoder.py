@@ -138,6 +138,16 @@ def test_over_linear_dynamics_the_fitted_encoder_predicts_one_step_as_the_least_
     with torch.no_grad():
         torch.testing.assert_close(model(x), arx(x), atol=2e-4, rtol=1e-3)
     assert one_step(model, rows, np.arange(10), window, feedback).shape == (10, 3)
+    # refitted to changed dynamics on the same rows (every epoch in training): the windows' Gram
+    # matrix is the last fit's, the encoder exactly what a fit from nothing gives
+    with torch.no_grad():
+        dynamics.linear.weight.mul_(0.5)
+    gram = model._window_gram
+    model.fit([(rows[:-1].numpy(), targets[:-1].numpy())], ridge=1e-8, same_rows=True)
+    assert model._window_gram is gram
+    fresh = StartEncoder.over(dynamics, norm, window, 3, [2, 3, 4])
+    fresh.fit([(rows[:-1].numpy(), targets[:-1].numpy())], ridge=1e-8)
+    assert torch.equal(model.encoder.weight, fresh.encoder.weight) and torch.equal(model.encoder.bias, fresh.encoder.bias)
 
 
 def test_training_rollouts_start_from_the_encoded_rows_as_free_run_does():

@@ -75,6 +75,21 @@ class LinearARX(nn.Module):
         return fit.model(lag, ridge), lag, ridge, scores
 
 
+def _add_lagged_products(blocks: np.ndarray, r: np.ndarray, samples: int) -> None:
+    """Add one run's windows' ``XᵀX`` to ``blocks`` ``(window, width, window, width)``: block
+    ``(i, i + d)`` sums ``r_p r_{p+d}ᵀ`` over ``p = i … i + samples − 1`` (see
+    :meth:`NormalEquations.of_runs`)."""
+    window = blocks.shape[0]
+    for d in range(window):
+        block = r[:samples].T @ r[d:d + samples]
+        for i in range(window - d):
+            if i:
+                block += np.outer(r[i + samples - 1], r[i + samples - 1 + d]) - np.outer(r[i - 1], r[i - 1 + d])
+            blocks[i, :, i + d] += block
+            if d:
+                blocks[i + d, :, i] += block.T
+
+
 class NormalEquations:
     """``XᵀX``, ``Xᵀy`` and ``yᵀy`` (per target) of windows ``x`` ``(batch, window, inputs)``
     flattened row after row, with a bias column last, accumulated in float64 over batches."""
@@ -104,7 +119,8 @@ class NormalEquations:
         return cls(gram, cross, squares, count, window, input_size)
 
     @classmethod
-    def of_runs(cls, runs: Iterable[tuple[np.ndarray, np.ndarray]], window: int) -> "NormalEquations":
+    def of_runs(cls, runs: Iterable[tuple[np.ndarray, np.ndarray]], window: int,
+                gram: torch.Tensor | None = None) -> "NormalEquations":
         """The same sums as :meth:`of` for every window of ``window`` rows inside each run of
         consecutive rows, without building the windows: ``runs`` of ``(rows (n, inputs), targets
         (n, n_targets))``, ``targets[m]`` the target of the window that ends at row ``m``.
@@ -112,42 +128,46 @@ class NormalEquations:
         A window's regressor blocks are rows ``m − window + 1 … m``, so block ``(i, j)`` of
         ``XᵀX`` sums ``r_p r_{p+j−i}ᵀ`` over a range of ``p`` that slides by one row with ``i``:
         one product per lag difference and run, then two rank-one corrections per block,
-        ``window`` times fewer operations than the windows' own Gram matrix."""
+        ``window`` times fewer operations than the windows' own Gram matrix.
+
+        ``gram``: ``XᵀX`` of an earlier call on the same rows (only the targets differ), taken as
+        it is: the rest costs a ``width`` th of it (a start encoder refitted every epoch)."""
         blocks = sums = cross = cross_bias = squares = None
         count = 0
         for rows, targets in runs:
             r, y = np.asarray(rows, dtype=np.float64), np.asarray(targets, dtype=np.float64)
             n, width = r.shape
-            if blocks is None:
-                blocks, sums = np.zeros((window, width, window, width)), np.zeros((window, width))
+            if cross is None:
+                if gram is None:
+                    blocks, sums = np.zeros((window, width, window, width)), np.zeros((window, width))
                 cross, cross_bias = np.zeros((window, width, y.shape[1])), np.zeros(y.shape[1])
                 squares = np.zeros(y.shape[1])
             samples = n - window + 1
             if samples < 1:
                 continue
-            for d in range(window):  # j − i = d: the sum over p = i … i + samples − 1 of r_p r_{p+d}ᵀ
-                block = r[:samples].T @ r[d:d + samples]
-                for i in range(window - d):
-                    if i:
-                        block += np.outer(r[i + samples - 1], r[i + samples - 1 + d]) - np.outer(r[i - 1], r[i - 1 + d])
-                    blocks[i, :, i + d] += block
-                    if d:
-                        blocks[i + d, :, i] += block.T
+            if gram is None:
+                _add_lagged_products(blocks, r, samples)
             ends = y[window - 1:]
             for i in range(window):  # block i: rows i … i + samples − 1, each beside its window's target
                 cross[i] += r[i:i + samples].T @ ends
-                sums[i] += r[i:i + samples].sum(axis=0)
+                if gram is None:
+                    sums[i] += r[i:i + samples].sum(axis=0)
             cross_bias += ends.sum(axis=0)
             squares += (ends ** 2).sum(axis=0)
             count += samples
-        if blocks is None or count == 0:
+        if cross is None or count == 0:
             raise ValueError("the linear ARX needs at least as many training windows as regressors, got none")
         size = window * width
-        gram = np.empty((size + 1, size + 1))
-        gram[:size, :size] = blocks.reshape(size, size)
-        gram[:size, size] = gram[size, :size] = sums.reshape(size)
-        gram[size, size] = count
-        return cls(torch.from_numpy(gram), torch.from_numpy(np.vstack([cross.reshape(size, -1), cross_bias])),
+        if gram is None:
+            gram = np.empty((size + 1, size + 1))
+            gram[:size, :size] = blocks.reshape(size, size)
+            gram[:size, size] = gram[size, :size] = sums.reshape(size)
+            gram[size, size] = count
+            gram = torch.from_numpy(gram)
+        elif gram.shape != (size + 1, size + 1) or float(gram[size, size]) != count:
+            raise ValueError(f"the Gram matrix given is of {int(gram[-1, -1])} windows of {gram.shape[0] - 1} "
+                             f"regressors, these runs have {count} of {size}")
+        return cls(gram, torch.from_numpy(np.vstack([cross.reshape(size, -1), cross_bias])),
                    torch.from_numpy(squares), count, window, width)
 
     def columns(self, lag: int) -> torch.Tensor:

@@ -52,6 +52,7 @@ class StartEncoder(nn.Module):
             self.encoder.weight.zero_()
             self.encoder.bias.zero_()
         self.encoder.requires_grad_(False)
+        self._window_gram: torch.Tensor | None = None  # of the last fit's rows (not saved: refitted from data)
 
     @classmethod
     def over(cls, dynamics: nn.Module, normalizer: Normalizer, window: int, rows: int,
@@ -84,7 +85,8 @@ class StartEncoder(nn.Module):
         return self.dynamics(encoded) + self.shift(encoded[:, -1], windows[:, -1])
 
     @torch.no_grad()
-    def fit(self, runs: Iterable[tuple[np.ndarray, np.ndarray]], ridge: float = 1e-6, chunk: int = 8192) -> int:
+    def fit(self, runs: Iterable[tuple[np.ndarray, np.ndarray]], ridge: float = 1e-6, chunk: int = 8192,
+            same_rows: bool = False) -> int:
         """Least squares of the encoder on every window of ``runs``; returns their number.
 
         ``runs``: runs of consecutive rows, ``(rows (n, input_size), targets (n, n_targets))``
@@ -102,7 +104,8 @@ class StartEncoder(nn.Module):
         error did worse than no encoder in a recipe's epochs: the regressors, 100-Hz
         neighbouring rows, are nearly collinear.) ``ridge`` is relative, as
         :meth:`~flexid.models.linear.NormalEquations.solve`'s; 1e-6 is what the tuned ARX chose
-        on the default campaign.
+        on the default campaign. ``same_rows``: ``runs`` hold the rows of the last fit (only the
+        dynamics changed), so the windows' Gram matrix, most of the cost, is the last fit's.
         """
         device = self.encoder.weight.device
         jacobian, count, sampled = 0.0, 0, 0
@@ -130,7 +133,8 @@ class StartEncoder(nn.Module):
                     count += len(x)
                 yield rows, residual
 
-        equations = NormalEquations.of_runs(residual_runs(), self.window)
+        equations = NormalEquations.of_runs(residual_runs(), self.window, self._window_gram if same_rows else None)
+        self._window_gram = equations.gram
         solution = equations.solve(self.window, ridge).to(device)  # (window · inputs + 1, targets)
         weights = torch.linalg.pinv(jacobian / sampled) @ solution.T  # (corrections, window · inputs + 1)
         self.encoder.weight.copy_(weights[:, :-1].float())

@@ -78,6 +78,7 @@ class IdentificationModule(L.LightningModule):
         self._loss_weights: dict[torch.device, torch.Tensor | None] = {}  # _fed_weights, per device
         self._validation_rows = None
         self._held_segment_error: float | None = None  # validation.segments' bound, computed once
+        self._start_encoder_data = None  # the datamodule the start encoder was last fitted on
         self.levenberg_marquardt = levenberg_marquardt
         self.automatic_optimization = levenberg_marquardt is None
         self.lm_mu = levenberg_marquardt.mu if levenberg_marquardt else None
@@ -257,7 +258,8 @@ class IdentificationModule(L.LightningModule):
         from (:meth:`~flexid.models.start_encoder.StartEncoder.fit`)."""
         was_training = self.model.training
         self.model.eval()
-        count = self.model.fit(datamodule.segment_runs("train"))
+        count = self.model.fit(datamodule.segment_runs("train"), same_rows=datamodule is self._start_encoder_data)
+        self._start_encoder_data = datamodule
         self.model.train(was_training)
         log.info("dynamics_rows: start encoder fitted by least squares on %d training windows", count)
 
