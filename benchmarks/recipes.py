@@ -23,6 +23,7 @@ to redo it).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import subprocess
 import sys
 import time
@@ -41,15 +42,19 @@ FREE_RUN_MODES = ("wing_aided", "simulation")
 
 
 def run_recipe(recipe: str, channels: str, run_dir: Path, extra: list[str], retrain: bool,
-               free_run_mode: str = "wing_aided") -> float | None:
-    """Train and evaluate one recipe; the training wall time in seconds (None: reused)."""
+               free_run_mode: str = "wing_aided", log: Path | None = None) -> float | None:
+    """Train and evaluate one recipe; the training wall time in seconds (None: reused). ``log``:
+    the commands' output goes there (appended) instead of to the terminal."""
     if (run_dir / "evaluation" / "metrics.csv").is_file() and not retrain:
         return None
-    started = time.perf_counter()
-    subprocess.run([str(BIN / "flexid-train"), f"experiment={recipe}", f"channels={channels}",
-                    f"channels.free_run_mode={free_run_mode}", f"hydra.run.dir={run_dir}", *extra], check=True)
-    seconds = time.perf_counter() - started
-    subprocess.run([str(BIN / "flexid-evaluate"), f"run={run_dir}"], check=True)
+    with open(log, "a") if log is not None else contextlib.nullcontext() as sink:
+        output = {} if sink is None else dict(stdout=sink, stderr=subprocess.STDOUT)
+        started = time.perf_counter()
+        subprocess.run([str(BIN / "flexid-train"), f"experiment={recipe}", f"channels={channels}",
+                        f"channels.free_run_mode={free_run_mode}", f"hydra.run.dir={run_dir}", *extra],
+                       check=True, **output)
+        seconds = time.perf_counter() - started
+        subprocess.run([str(BIN / "flexid-evaluate"), f"run={run_dir}"], check=True, **output)
     (run_dir / "train_seconds.txt").write_text(f"{seconds:.0f}\n")
     return seconds
 
