@@ -29,9 +29,10 @@ reused (``--retrain`` to redo it); ``--jobs N`` trains N at once, each on one to
 table's training times are of that machine load). The peers: ``benchmarks/peers.py --out
 --peers-dir`` for a channel set whose CSV is missing there, when the ``peers`` extra is installed
 (``pip install -c constraints.txt -e '.[peers]'``); their rows are read from those CSVs, whatever
-date they were written (the table says it). peers.py has no mode where the wing signals are
-predicted: the peers' simulation rows are the ``rigid`` block's. From nothing, the whole table
-takes about 3 hours on two cores (the recipes' 12 trainings and the peers' 8).
+date they were written (the table says it). In the block where the wing signals are predicted
+only deepSI runs (``peers.py --free-run-mode simulation``): SysIdentPy would fit one polynomial per
+output column, 43 of them. From nothing, the whole table takes about 3 hours on two cores (the
+recipes' 12 trainings at ``--jobs 2`` and the peers' 10 runs, one after the other).
 
 Printed after the table: issue 13's goal, checked in each simulation block: the best recipe's
 5-s error at most 0.8x the better deepSI SUBNET row's and below the best linear model's, in no
@@ -62,8 +63,10 @@ BASELINE_RUN = "best_ffnn"  # its run's persistence and tuned ARX are the table'
 BLOCKS = (("eolo", "wing_aided", "wing-aided (`eolo`)"),
           ("eolo", "simulation", "simulation, wing signals predicted (`eolo`)"),
           ("rigid", "wing_aided", "simulation, no wing signals (`rigid`)"))
-PEER_CHANNELS = {"eolo": {"wing_aided": "eolo"}, "rigid": {"wing_aided": "rigid"}}
+# (channels, free-run mode) -> the key of peers.py's CSVs: peers_<key>_<peers>_<settings>.csv
+PEER_KEYS = {("eolo", "wing_aided"): "eolo", ("eolo", "simulation"): "eolo_simulation", ("rigid", "wing_aided"): "rigid"}
 PEERS = {"deepsi": "deepSI", "sysidentpy": "sysidentpy"}  # peer -> the module its extra installs
+NO_SIMULATION_MODE = {"sysidentpy"}  # peers.py runs it wing-aided only (one polynomial per output column)
 COLUMNS = ("one-step", "1 s", "5 s", "whole segment")
 BEST_LINEAR = ("ARX (tuned)", "linear output-error")
 
@@ -92,28 +95,32 @@ def train(out: Path, recipes: list[str], jobs: int, overrides: list[str], retrai
         list(pool.map(one, todo))  # list(): a failed run raises here
 
 
-def run_peers(peers_dir: Path, channels: str, peers: list[str]) -> list[str]:
+def peer_files(peers_dir: Path, key: str, peer: str) -> list[Path]:
+    return sorted(peers_dir.glob(f"peers_{key}_{peer}_*.csv"))
+
+
+def run_peers(peers_dir: Path, channels: str, mode: str, peers: list[str]) -> list[str]:
     """peers.py for each peer whose CSV is missing in ``peers_dir``; notes on what was not run."""
-    notes = []
+    notes, key = [], PEER_KEYS[channels, mode]
     for peer in peers:
-        if list(peers_dir.glob(f"peers_{channels}_{peer}_*.csv")):
+        if peer_files(peers_dir, key, peer) or (mode == "simulation" and peer in NO_SIMULATION_MODE):
             continue
         if importlib.util.find_spec(PEERS[peer]) is None:
-            notes.append(f"{peer} on `{channels}` not run: the peers extra is not installed "
+            notes.append(f"{peer} on `{key}` not run: the peers extra is not installed "
                          "(pip install -c constraints.txt -e '.[peers]')")
             continue
         env = {**os.environ, "OMP_NUM_THREADS": "1"}
         subprocess.run([sys.executable, str(ROOT / "benchmarks" / "peers.py"), "--channels", channels,
-                        "--peers", peer, "--out", str(peers_dir)], check=True, env=env)
+                        "--free-run-mode", mode, "--peers", peer, "--out", str(peers_dir)], check=True, env=env)
     return notes
 
 
-def peer_rows(peers_dir: Path, channels: str) -> tuple[pd.DataFrame, float | None, list[str], list[str]]:
-    """The peers' rows for ``channels`` (predictor x COLUMNS + ``training s``, each named by its
-    peer and setting), their persistence row's 5-s error (to check the samples against), the
-    dates of the CSVs they come from and each row's full description (its settings)."""
+def peer_rows(peers_dir: Path, key: str) -> tuple[pd.DataFrame, float | None, list[str], list[str]]:
+    """The peers' rows of one block (``key`` of PEER_KEYS: predictor x COLUMNS + ``training s``,
+    each named by its peer and setting), their persistence row's 5-s error (to check the samples
+    against), the dates of the CSVs they come from and each row's full description (its settings)."""
     frames, dates = [], []
-    for path in sorted(peers_dir.glob(f"peers_{channels}_*.csv")):
+    for path in sorted({p for peer in PEERS for p in peer_files(peers_dir, key, peer)}):
         frame = pd.read_csv(path, index_col=0)
         expected = {"one-step", "free-run 1 s", "free-run 5 s", "whole segment", "training s"}
         if not expected <= set(frame.columns):
@@ -164,17 +171,13 @@ def block_rows(out: Path, channels: str, mode: str, recipes: list[str], peers_di
         name = "linear output-error" if recipe == LINEAR else f"`{recipe}`"
         rows[name] = {**run_means(folder)["network"].to_dict(), "training s": training_seconds(folder)}
     table = pd.DataFrame.from_dict(rows, orient="index")
-    peer_set = PEER_CHANNELS.get(channels, {}).get(mode)
-    if peers_dir is not None and peer_set is not None:
-        peers, persistence, dates, settings = peer_rows(peers_dir, peer_set)
+    if peers_dir is not None:
+        peers, persistence, dates, settings = peer_rows(peers_dir, PEER_KEYS[channels, mode])
         if persistence is not None and abs(persistence - rows["persistence"]["5 s"]) > 1e-6 * persistence:
             notes.append(f"the peers' persistence 5 s ({persistence:.4g}) is not the run's "
                          f"({rows['persistence']['5 s']:.4g}): their samples differ")
-        if len(peers):
-            notes.append("peers from " + ", ".join(dates))
+        notes.append("peers from " + ", ".join(dates) if dates else f"no peer run ({PEER_KEYS[channels, mode]})")
         table = pd.concat([table.iloc[:3], peers, table.iloc[3:]])
-    elif peers_dir is not None:
-        notes.append("peers not run in this mode (benchmarks/peers.py predicts no wing signal)")
     return table, notes, settings
 
 
@@ -255,8 +258,8 @@ def main(argv=None) -> None:
     if not args.no_train:
         train(args.out, [LINEAR, *recipes], args.jobs, args.overrides, args.retrain)
         args.peers_dir.mkdir(parents=True, exist_ok=True)
-        for channels in sorted({c for sets in PEER_CHANNELS.values() for c in sets.values()}):
-            notes += run_peers(args.peers_dir, channels, [p for p in args.peers.split(",") if p])
+        for channels, mode, _ in BLOCKS:
+            notes += run_peers(args.peers_dir, channels, mode, [p for p in args.peers.split(",") if p])
     blocks = []
     for channels, mode, title in BLOCKS:
         table, block_notes, block_settings = block_rows(args.out, channels, mode, recipes, args.peers_dir)

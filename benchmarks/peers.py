@@ -6,6 +6,7 @@ sorties with flexid-evaluate's own plans and metrics (``flexid.evaluation.evalua
     OMP_NUM_THREADS=1 python benchmarks/peers.py                          # both peers, both settings, eolo
     OMP_NUM_THREADS=1 python benchmarks/peers.py --channels rigid --peers sysidentpy --settings tuned
     OMP_NUM_THREADS=1 python benchmarks/peers.py --peers deepsi --max-train-minutes 15 --out /tmp/peers
+    OMP_NUM_THREADS=1 python benchmarks/peers.py --peers deepsi --free-run-mode simulation   # wing signals predicted
 
 Needs the ``peers`` extra (``pip install -c constraints.txt -e .[peers]``). Printed: a markdown
 table, mean NRMSE over the 13 outputs pooled over the held-out sorties, one-step, free-run 1 s
@@ -24,7 +25,9 @@ window; persistence is flexid's own (``Persistence`` through ``one_step`` / ``fr
 **Columns.** Inputs u: the channel set's exogenous features (every input that is not an
 output): ``eolo`` the 5 controls and the 29 wing signals, ``rigid`` the 5 controls. Outputs: the
 13 states, heading as its (sin ψ, cos ψ) pair (14 columns, as flexid's networks predict it),
-decoded with atan2 and wrapped as flexid-evaluate does.
+decoded with atan2 and wrapped as flexid-evaluate does. ``--free-run-mode simulation`` (deepSI
+only), flexid's simulation free-run: u is the 5 controls and the 29 wing signals join the
+outputs (43 columns), predicted and fed back like the states; the mean is over the 13 states.
 
 **deepSI SUBNET** (``deepSI.models.SUBNET``, deepSI 0.4.4: the 2024 rewrite, where the old
 ``SS_encoder`` became ``SUBNET``): encoder, f and h are deepSI's ``MLP_res_net`` (2 x 64 tanh
@@ -41,9 +44,14 @@ its KeyboardInterrupt path (its documented early stop: the best model so far is 
 
 - default: ``SUBNET(nx=10, na=20, nb=20)`` (the class defaults), ``fit(n_its=10_000, T=50,
   batch_size=256, val_freq=250)`` (fit's defaults; n_its from deepSI's README);
-- tuned: the same network, twice the training horizon (T=100, 1 s at 100 Hz, the rollout length
-  of flexid's ``best_subnet``) and 30,000 iterations, stopped at the time cap (15 minutes) if
-  not done by then.
+- tuned: a state as large as the model needs and a direct path from the inputs to the outputs
+  (nx=20, ``feedthrough=True``), twice the training horizon (T=100, 1 s at 100 Hz, the rollout
+  length of flexid's ``best_subnet``) and 30,000 iterations, stopped at the time cap (15 minutes)
+  if not done by then. Why the first two: the default's 10 states must carry 14 output columns
+  (13 states, heading as two) without feedthrough, where the accelerometers ax, ay, az answer the
+  controls within a step; with them its one-step error was 4x persistence's (0.398 against 0.104 on
+  ``eolo``, 0.497 on ``rigid``) and barely below its own 1-s free-run error (0.379), an encoded state
+  that cannot hold the outputs it starts from.
 
 **SysIdentPy FROLS** (SysIdentPy 0.9.0): one MISO polynomial NARX per output column (14), each
 fitted by ``FROLS`` (ERR term selection, least-squares parameters): output j is predicted from
@@ -124,7 +132,7 @@ NARX_EOLO_INPUTS = ("throttle_pct", "aileron_lh_deg", "aileron_rh_deg", "rudder_
 
 DEEPSI_SETTINGS = {
     "default": dict(nx=10, na=20, nb=20, n_its=10_000, T=50, batch_size=256, val_freq=250),
-    "tuned": dict(nx=10, na=20, nb=20, n_its=30_000, T=100, batch_size=256, val_freq=250),
+    "tuned": dict(nx=20, na=20, nb=20, n_its=30_000, T=100, batch_size=256, val_freq=250, feedthrough=True),
 }
 NARX_SETTINGS = {
     "default": dict(degree=2, lags=[1, 2], n_info_values=15, terms=None),
@@ -135,7 +143,8 @@ NARX_SETTINGS = {
 def describe(peer: str, setting: str, n_its: int | None = None) -> str:
     if peer == "deepsi":
         s = DEEPSI_SETTINGS[setting]
-        return (f"deepSI SUBNET, {setting}: nx={s['nx']}, na=nb={s['na']}, 2x64 tanh res-MLPs, T={s['T']}, "
+        return (f"deepSI SUBNET, {setting}: nx={s['nx']}, na=nb={s['na']}, "
+                f"{'feedthrough, ' if s.get('feedthrough') else ''}2x64 tanh res-MLPs, T={s['T']}, "
                 f"batch {s['batch_size']}, Adam 1e-3, {n_its or s['n_its']:,} its")
     s = NARX_SETTINGS[setting]
     terms = f"AIC over {s['n_info_values']} terms" if s["terms"] is None else \
@@ -171,6 +180,7 @@ class Campaign:
     test: list[HeldOutSortie]
     features: dict[str, np.ndarray] = field(default_factory=dict)  # held-out sortie id -> physical features
     normalizer: Any = None
+    scored: tuple[bool, ...] = ()  # per output: in the mean (simulation mode: the 13, not the wing signals)
 
 
 def _segments(datamodule: SortieDataModule, split: str, u_index, y_index) -> Segments:
@@ -199,8 +209,11 @@ def _sortie(data_dir: Path, sortie_id: str, manifest: dict,
     return held_out, features.astype(np.float64)
 
 
-def load_campaign(data_dir: Path, channels_name: str, window: int) -> Campaign:
-    channels = load_channel_set(channels_name)
+def load_campaign(data_dir: Path, channels_name: str, window: int, free_run_mode: str = "wing_aided") -> Campaign:
+    """``free_run_mode=simulation``: the set's wing signals become outputs, predicted and fed back
+    (``channels.free_run_mode=simulation`` of flexid-train), only the controls measured, and the
+    mean is over the 13 rigid-body outputs."""
+    channels = load_channel_set(channels_name, overrides=[f"channels.free_run_mode={free_run_mode}"])
     datamodule = SortieDataModule(data_dir, channels, window=window, target_mode="absolute", shuffle=False)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", SortieWarning)
@@ -221,7 +234,7 @@ def load_campaign(data_dir: Path, channels_name: str, window: int) -> Campaign:
                     tuple(channels.spec(n).wraps for n in channels.outputs),
                     _segments(datamodule, "train", u_index, y_index),
                     _segments(datamodule, "validation", u_index, y_index), validation, test, physical,
-                    datamodule.normalizer)
+                    datamodule.normalizer, tuple(n in channels.scored for n in channels.outputs))
 
 
 def decode(y: np.ndarray, campaign: Campaign) -> np.ndarray:
@@ -294,7 +307,7 @@ def score(sorties: list[HeldOutSortie], plans: list[dict], predictions: dict[str
         counts = [len(m) for m in measured]
         rows = score_predictions(np.concatenate(measured), {n: np.concatenate(v) for n, v in predicted.items()},
                                  campaign.outputs, campaign.wrapping, _pooled_sigma(sorties, counts),
-                                 {"mode": mode, "sortie": "all"})
+                                 {"mode": mode, "sortie": "all"}, np.array(campaign.scored) if campaign.scored else None)
         table[mode] = {r["predictor"]: r["nrmse"] for r in rows if r["channel"] == "mean"}
     return pd.DataFrame(table).T
 
@@ -361,7 +374,8 @@ class DeepSIPeer:
         norm.ustd[norm.ustd == 0] = 1.0
         norm.ystd[norm.ystd == 0] = 1.0
         torch.manual_seed(self.seed)
-        self.model = dsi.SUBNET(nu, ny, norm, nx=s["nx"], nb=s["nb"], na=s["na"])
+        self.model = dsi.SUBNET(nu, ny, norm, nx=s["nx"], nb=s["nb"], na=s["na"],
+                                feedthrough=s.get("feedthrough", False))
         every = min(s["val_freq"], s["n_its"])  # a smoke run shorter than val_freq still validates its end
         with TimeCap(self.max_minutes) as cap:
             self.fit_info = dsi.fit(self.model, train, val, n_its=s["n_its"], T=s["T"], batch_size=s["batch_size"],
@@ -715,11 +729,11 @@ def compare(campaign: Campaign, peers: dict[str, tuple[str, DeepSIPeer | NarxPee
 def run(args) -> tuple[pd.DataFrame, list[str]]:
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    campaign = load_campaign(args.data_dir, args.channels, args.window)
+    campaign = load_campaign(args.data_dir, args.channels, args.window, args.free_run_mode)
     peers = {f"{p}/{s}": (describe(p, s, args.epochs), make_peer(p, s, args))
              for p in args.peers for s in args.settings}
     frame, notes = compare(campaign, peers, evaluate_config(args.start_every_s), log=lambda m: print(m, flush=True))
-    frame.index.name = f"predictor (channels={args.channels})"
+    frame.index.name = f"predictor ({title(args)})"
     if "sysidentpy" in args.peers:
         notes.append("SysIdentPy one-step is its predict(steps_ahead=1); its free-run is the joint simulation of the "
                      "14 fitted MISO polynomials (SysIdentPy simulates one output at a time, the others measured)")
@@ -730,6 +744,8 @@ def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data-dir", type=Path, default=Path("data/eolo_sim"))
     parser.add_argument("--channels", choices=("eolo", "rigid"), default="eolo")
+    parser.add_argument("--free-run-mode", choices=("wing_aided", "simulation"), default="wing_aided",
+                        help="simulation: the wing signals predicted and fed back, only the controls measured")
     parser.add_argument("--peers", type=lambda s: [p for p in s.split(",") if p], default=["deepsi", "sysidentpy"],
                         help="comma-separated: deepsi, sysidentpy (empty: persistence only)")
     parser.add_argument("--settings", type=lambda s: s.split(","), default=["default", "tuned"])
@@ -751,18 +767,27 @@ def parse_args(argv=None):
     for setting in args.settings:
         if setting not in ("default", "tuned"):
             parser.error(f"--settings: unknown setting '{setting}' (default, tuned)")
+    if args.free_run_mode == "simulation" and "sysidentpy" in args.peers:
+        parser.error("--free-run-mode simulation: deepsi only; sysidentpy would fit one polynomial per output "
+                     "column, 43 of them with the wing signals, on inputs chosen among those signals")
     return args
+
+
+def title(args) -> str:
+    """``channels=eolo``, and the free-run mode where it is not the set's own."""
+    return f"channels={args.channels}" + (", simulation free-run" if args.free_run_mode == "simulation" else "")
 
 
 def main(argv=None) -> None:
     args = parse_args(argv)
     frame, notes = run(args)
-    text = render_markdown(frame, f"\nheld-out mean NRMSE over the outputs, pooled (channels={args.channels})")
+    text = render_markdown(frame, f"\nheld-out mean NRMSE over the rigid-body outputs, pooled ({title(args)})")
     text += "\n\n" + "\n".join(f"- {n}" for n in notes)
     print(text)
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
-        stem = args.out / f"peers_{args.channels}_{'_'.join(args.peers)}_{'_'.join(args.settings)}"
+        mode = "_simulation" if args.free_run_mode == "simulation" else ""
+        stem = args.out / f"peers_{args.channels}{mode}_{'_'.join(args.peers)}_{'_'.join(args.settings)}"
         stem.with_suffix(".md").write_text(text + "\n")
         frame.to_csv(stem.with_suffix(".csv"))
 

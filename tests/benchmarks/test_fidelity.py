@@ -78,11 +78,14 @@ def test_the_peers_persistence_that_is_not_the_runs_is_reported(tree):
     assert any("samples differ" in n for n in notes)
 
 
-def test_the_predicted_wing_signals_block_has_no_peer_rows_and_says_why(tree):
+def test_the_predicted_wing_signals_block_reads_only_its_own_peer_runs(tree):
     out, peers = tree
     table, notes, _ = fidelity.block_rows(out, "eolo", "simulation", list(fidelity.RECIPES), peers)
-    assert not any(i.startswith("deepSI") for i in table.index)
-    assert any("peers not run in this mode" in n for n in notes)
+    assert not any(i.startswith("deepSI") for i in table.index)  # the wing-aided CSV is not this block's
+    assert any("no peer run (eolo_simulation)" in n for n in notes)
+    write_peers(peers, "eolo_simulation", persistence_5s=0.79)
+    table, _, _ = fidelity.block_rows(out, "eolo", "simulation", list(fidelity.RECIPES), peers)
+    assert "deepSI SUBNET, tuned" in table.index
 
 
 def test_the_goal_compares_the_best_recipe_with_the_better_subnet_and_the_best_linear_model(tree):

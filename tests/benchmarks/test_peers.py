@@ -73,6 +73,24 @@ def test_the_campaign_keeps_segments_apart_and_the_held_out_sorties_out(campaign
     assert campaign.test[0].segments == [(0, 900), (900, 1997)]
 
 
+def test_in_simulation_mode_the_wing_signals_are_outputs_and_the_mean_stays_over_the_states(campaign, tmp_path):
+    """The same sorties read in flexid's simulation free-run: only the controls are inputs, the
+    29 wing signals join the outputs, and persistence scores exactly as it does where they are
+    measured (the same samples, the mean over the same 13 states)."""
+    from benchmarks import peers
+
+    folder = campaign.test[0].path.parent
+    simulation = peers.load_campaign(folder, "eolo", 20, "simulation")
+    assert simulation.u_names == tuple(CONTROLS) and len(simulation.y_names) == 14 + 29
+    assert simulation.scored == (True,) * 13 + (False,) * 29
+    wing_aided = peers.load_campaign(folder, "eolo", 20)
+    assert len(wing_aided.u_names) == 5 + 29 and wing_aided.scored == (True,) * 13
+    tables = [peers.compare(c, {}, peers.evaluate_config(), log=lambda m: None)[0] for c in (simulation, wing_aided)]
+    pd.testing.assert_frame_equal(tables[0], tables[1])
+    with pytest.raises(SystemExit):
+        peers.parse_args(["--free-run-mode", "simulation"])  # sysidentpy among the default peers
+
+
 @pytest.mark.slow
 def test_frols_recovers_the_linear_system_far_better_than_persistence(campaign):
     pytest.importorskip("sysidentpy", reason=NEEDS_EXTRA)
@@ -135,6 +153,18 @@ def test_deepsi_subnet_runs_every_mode_and_beats_persistence_in_free_run(campaig
     for mode in ("free-run 1 s", "free-run 5 s", "whole segment"):  # about 0.6 against 0.9-1.2
         assert scores.loc["subnet", mode] < 0.8 * scores.loc["persistence", mode], frame
     assert any("iterations validated" in n for n in notes)
+
+
+@pytest.mark.slow
+def test_deepsi_subnet_takes_the_tuned_setting_s_feedthrough(campaign):
+    pytest.importorskip("deepSI", reason=NEEDS_EXTRA)
+    from benchmarks import peers
+
+    assert peers.DEEPSI_SETTINGS["tuned"]["feedthrough"] and "feedthrough" in peers.describe("deepsi", "tuned")
+    setting = dict(nx=14, na=5, nb=5, n_its=20, T=10, batch_size=32, val_freq=10, feedthrough=True)
+    peer = peers.DeepSIPeer(setting, val_chunk_s=2.0)
+    frame, _ = _table(campaign, "subnet", peer)
+    assert peer.model.feedthrough and np.isfinite(frame.drop(columns="training s").to_numpy()).all(), frame
 
 
 def test_the_script_refuses_an_unknown_peer(capsys):
