@@ -1,6 +1,7 @@
 """Sortie files: round trip, compatibility with the stock MCAP reader, and every kind of bad input."""
 from __future__ import annotations
 
+import io
 import json
 import struct
 import zlib
@@ -11,7 +12,7 @@ import pandas as pd
 import pytest
 from google.protobuf import descriptor_pb2
 from mcap.opcode import Opcode
-from mcap.writer import Writer
+from mcap.writer import CompressionType, Writer
 
 import flexid
 from flexid.data.channels import load_channel_set
@@ -203,7 +204,8 @@ def test_corrupted_chunk_is_refused_and_the_rest_recovered(tmp_path, eolo):
 
 # --- files from other writers: the stock mcap Writer, one message at a time ----------------
 
-def write_with_stock_writer(path, times_s, values, columns, topic="/imu", fs=FS, omit_field=None):
+def write_with_stock_writer(path, times_s, values, columns, topic="/imu", fs=FS, omit_field=None,
+                            compression=CompressionType.ZSTD):
     proto = _file_descriptor(topic, columns)
     descriptor_set = descriptor_pb2.FileDescriptorSet(file=[proto]).SerializeToString()
     from google.protobuf import descriptor_pool, message_factory
@@ -213,7 +215,7 @@ def write_with_stock_writer(path, times_s, values, columns, topic="/imu", fs=FS,
     name = f"flexid.{proto.message_type[0].name}"
     cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
     with open(path, "wb") as stream:
-        writer = Writer(stream)
+        writer = Writer(stream, compression=compression)
         writer.start()
         schema_id = writer.register_schema(name=name, encoding="protobuf", data=descriptor_set)
         channel_id = writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=schema_id)
@@ -228,12 +230,13 @@ def write_with_stock_writer(path, times_s, values, columns, topic="/imu", fs=FS,
 IMU = ["ax_mps2", "ay_mps2", "az_mps2", "phi_deg", "theta_deg", "psi_deg", "p_dps", "q_dps", "r_dps"]
 
 
-def test_foreign_writer_file_reads_the_same(tmp_path):
+@pytest.mark.parametrize("compression", list(CompressionType))  # the stock Writer's three: none, lz4, zstd
+def test_foreign_writer_file_reads_the_same(tmp_path, compression):
     rng = np.random.default_rng(1)
     t = np.arange(500) / FS
     values = rng.normal(size=(500, len(IMU)))
     path = tmp_path / "foreign.mcap"
-    write_with_stock_writer(path, t, values, IMU)
+    write_with_stock_writer(path, t, values, IMU, compression=compression)
     back = read_sortie(path)
     assert back.id == "foreign"
     np.testing.assert_array_equal(back.frame[IMU].to_numpy(), values)
@@ -384,3 +387,31 @@ def test_a_sample_rate_that_is_not_a_positive_number_is_refused(tmp_path, fs, pr
     write_with_stock_writer(path, np.arange(50) / FS, np.zeros((50, len(IMU))), IMU, fs=fs)
     with pytest.raises(SortieFileError, match=rf"foreign.mcap: metadata {problem}; expected a positive number"):
         read_sortie(path)
+
+
+def test_the_mcap_names_the_reader_builds_on_are_still_there():
+    """The sortie reader parses records with mcap's own record classes through
+    ``mcap.data_stream``, a module mcap does not document as public: an mcap release that moves
+    it must fail here, by name, not deep inside a read."""
+    import importlib
+    from importlib.metadata import version
+
+    expected = {"mcap.data_stream": ["ReadDataStream", "RecordBuilder"],
+                "mcap.records": ["Schema", "Channel", "Chunk", "ChunkIndex", "Statistics", "SummaryOffset",
+                                 "Metadata", "MetadataIndex", "Attachment", "AttachmentIndex", "DataEnd", "Header"],
+                "mcap.opcode": ["Opcode"]}
+    missing = [f"{module}.{name}" for module, names in expected.items() for name in names
+               if not hasattr(importlib.import_module(module), name)]
+    opcodes = ["HEADER", "FOOTER", "SCHEMA", "CHANNEL", "MESSAGE", "CHUNK", "MESSAGE_INDEX", "CHUNK_INDEX",
+               "ATTACHMENT", "ATTACHMENT_INDEX", "STATISTICS", "METADATA", "METADATA_INDEX", "SUMMARY_OFFSET",
+               "DATA_END"]
+    missing += [f"Opcode.{name}" for name in opcodes if not hasattr(Opcode, name)]
+    assert not missing, f"mcap {version('mcap')} lacks what flexid's sortie reader uses: {missing}"
+    from mcap.data_stream import ReadDataStream, RecordBuilder
+    from mcap.records import Channel
+
+    builder = RecordBuilder()
+    Channel(id=3, schema_id=1, topic="/imu", message_encoding="protobuf", metadata={}).write(builder)
+    record = builder.end()
+    assert record[0] == Opcode.CHANNEL  # opcode, length, then the body Channel.read parses
+    assert Channel.read(ReadDataStream(io.BytesIO(record[9:]))).topic == "/imu"

@@ -31,6 +31,7 @@ from typing import Iterable
 
 import numpy as np
 import pandas as pd
+import lz4.frame
 import zstandard
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.message import DecodeError
@@ -57,6 +58,7 @@ from flexid.data.sortie import GAP_FACTOR, Sortie, SortieWarning
 from flexid.errors import ChannelError, MissingChannelsError, SortieFileError
 
 MAGIC = b"\x89MCAP0\r\n"
+KNOWN_OPCODES = frozenset(int(o) for o in Opcode)
 FORMAT_VERSION = "flexid-sortie/1"
 PROTO_PACKAGE = "flexid"
 CHUNK_BYTES = 1 << 20
@@ -487,7 +489,7 @@ def _scan(data: memoryview, path, strict: bool) -> _Scan:
             elif opcode == Opcode.MESSAGE:
                 channel_id, seq, log_time, _ = struct.unpack_from("<HIQQ", content, 0)
                 scan.loose_messages.append((channel_id, seq, log_time, bytes(content[22:])))
-            elif opcode in (Opcode.HEADER, Opcode.FOOTER) or opcode >= 0x80 or opcode in Opcode._value2member_map_:
+            elif opcode in (Opcode.HEADER, Opcode.FOOTER) or opcode >= 0x80 or opcode in KNOWN_OPCODES:
                 pass  # header, summary-type records, or private records: nothing we need
             else:
                 reason = f"unknown record opcode 0x{opcode:02x} at byte {position}"
@@ -572,12 +574,7 @@ def _decompress(chunk: Chunk, path, offset: int) -> bytes:
             raw = _zstd_decompress(chunk.data, chunk.uncompressed_size, path, offset)
         elif chunk.compression == "":
             raw = bytes(chunk.data)
-        elif chunk.compression == "lz4":
-            try:
-                import lz4.frame  # optional: only other writers use it
-            except ImportError:
-                raise SortieFileError(path, f"chunk at byte {offset} is lz4-compressed; reading it needs the lz4 "
-                                            f"package (pip install lz4)") from None
+        elif chunk.compression == "lz4":  # other writers' choice (the stock Writer's other compression)
             raw = lz4.frame.decompress(chunk.data)
         else:
             raise SortieFileError(path, f"chunk at byte {offset}: unsupported compression '{chunk.compression}', "
