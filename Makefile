@@ -14,33 +14,39 @@ $(STAMP): pyproject.toml setup.py constraints.txt
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "flexid needs Python >= 3.11")'
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test]'
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test,sweep]'
 	touch $@
 
 DEMO := outputs/demo
 
 # The main job: the simulated campaign (generated on first use), its inspection table, a brief
 # training of each model family on the training sorties, then their evaluation on the held-out
-# sorties against persistence and a linear ARX, and the side-by-side table of both runs. Both
-# train by simulation error (loss=simulation: rollouts of the model on its own predictions),
-# each picking its best epoch by the 5-s free-run on the validation sortie. A rollout costs one
-# network call per step, so each epoch sees every 10th (FFNN) or 20th (LSTM) training window:
-# all of the training flights, thinned. The FFNN is the best_ffnn recipe cut to its first
-# epoch of full 5-s rollouts (its best on the validation sortie): the network over a
-# least-squares ARX trained with it, stepping on 3 rows whose states a start encoder estimates
-# from a 20-row window, increment targets. The LSTM is the best_lstm recipe cut the same way:
-# the same structure with a 1 x 64 LSTM and 3-s rollouts. The third run is the linear baseline
-# trained as the FFNN is (experiment=linear_output_error, cut to 4 epochs too): the best linear
-# model in free-run, which the networks have to beat beside persistence and the least-squares
-# ARX (about ten minutes on two cores in all).
+# sorties against persistence and the least-squares ARX, and the side-by-side table of the runs.
+# The FFNN and LSTM are the best_ffnn and best_lstm recipes cut to 4 epochs: each a network over
+# a least-squares ARX trained with it, stepping on 3 rows whose states a start encoder estimates
+# from a 20-row window, trained by simulation error (rollouts on its own predictions: 5 s for
+# the FFNN, 3 s for the LSTM), its best epoch picked on the validation sortie. The third run is
+# the linear baseline trained as the FFNN is (experiment=linear_output_error, 4 epochs too): the
+# best linear model in free-run, which the networks have to beat beside persistence and the ARX.
+# The LSTM and then the linear model train beside the FFNN, one core and one torch thread each
+# (these small networks gain little from a second thread); their output goes to a log. Ctrl-C
+# stops both (a background job ignores SIGINT, hence the trap). About ten minutes on two cores.
+DEMO_SIDE_LOG := $(DEMO)/lstm_and_linear.log
 demo: $(STAMP)
 	@test -f $(CAMPAIGN)/manifest.yaml || $(BIN)/flexid-simulate out_dir=$(CAMPAIGN)
 	$(BIN)/flexid-data inspect --brief $(CAMPAIGN)
-	rm -rf $(DEMO)
-	$(BIN)/flexid-train experiment=best_ffnn trainer.max_epochs=4 hydra.run.dir=$(DEMO)/ffnn
-	$(BIN)/flexid-train experiment=best_lstm trainer.max_epochs=4 hydra.run.dir=$(DEMO)/lstm
-	$(BIN)/flexid-train experiment=linear_output_error trainer.max_epochs=4 hydra.run.dir=$(DEMO)/linear_output_error
-	$(BIN)/flexid-evaluate run=$(DEMO)/ffnn
+	rm -rf $(DEMO) && mkdir -p $(DEMO)
+	@echo "Training the LSTM, then the linear baseline, beside the FFNN; their output: $(DEMO_SIDE_LOG)"
+	@trap 'trap "" INT TERM; kill 0; exit 130' INT TERM; \
+	( $(BIN)/flexid-train experiment=best_lstm trainer.max_epochs=4 threads=1 hydra.run.dir=$(DEMO)/lstm && \
+	  $(BIN)/flexid-train experiment=linear_output_error trainer.max_epochs=4 threads=1 \
+	    hydra.run.dir=$(DEMO)/linear_output_error ) > $(DEMO_SIDE_LOG) 2>&1 & side=$$!; \
+	$(BIN)/flexid-train experiment=best_ffnn trainer.max_epochs=4 threads=1 hydra.run.dir=$(DEMO)/ffnn && \
+	$(BIN)/flexid-evaluate run=$(DEMO)/ffnn threads=1; ffnn=$$?; \
+	echo "Waiting for the LSTM and linear baseline ($(DEMO_SIDE_LOG))"; wait $$side; other=$$?; \
+	if [ $$other -ne 0 ]; then tail -n 40 $(DEMO_SIDE_LOG); \
+	  echo "make demo: training the LSTM or the linear baseline failed; its output: $(DEMO_SIDE_LOG)" >&2; fi; \
+	[ $$ffnn -eq 0 ] && [ $$other -eq 0 ]
 	$(BIN)/flexid-evaluate run=$(DEMO)/lstm
 	$(BIN)/flexid-evaluate run=$(DEMO)/linear_output_error
 	$(BIN)/flexid-compare $(DEMO)/ffnn $(DEMO)/lstm $(DEMO)/linear_output_error --out $(DEMO)/comparison

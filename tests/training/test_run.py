@@ -708,6 +708,27 @@ def test_a_run_folder_holds_its_config_checkpoints_and_tensorboard(multirun, job
     assert b"hparams/val/rmse_norm/mean" in hparams["_hparams_/experiment"]
 
 
+def test_a_sweep_without_the_sweep_extra_says_how_to_install_it(tmp_path, monkeypatch, capsys):
+    """hydra-optuna-sweeper is the optional 'sweep' extra; without it flexid-train names the
+    extra instead of Hydra's "Could not find 'hydra/sweeper/optuna'". A run that asks for no
+    sweep never looks for it."""
+    import importlib.util
+
+    from flexid.cli import train as cli
+
+    real = importlib.util.find_spec
+    looked = []
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: looked.append(name) if name == cli.SWEEPER_PLUGIN else real(name, *a))
+    error = one_line_error(cli.main, ["flexid-train", "hparams_search=optuna_lstm", f"hydra.run.dir={tmp_path}"],
+                           monkeypatch, capsys)
+    assert "hparams_search=optuna_lstm needs Hydra's Optuna sweeper" in error and "'.[sweep]'" in error
+    assert looked == [cli.SWEEPER_PLUGIN] and not any(tmp_path.iterdir())
+    monkeypatch.setattr(sys, "argv", ["flexid-train", "seed=3", "--cfg", "job"])
+    cli.main()  # prints the composed config: no sweep asked for, so the extra is not looked for
+    assert looked == [cli.SWEEPER_PLUGIN]
+
+
 @pytest.mark.slow  # ~10 s; the multirun above covers -m, test_every_config_composes the sweeper's config
 def test_the_optuna_sweep_runs_its_trials_and_writes_the_result(campaign, tmp_path):
     sweep_dir = tmp_path / "sweep"

@@ -5,17 +5,21 @@
 """
 from __future__ import annotations
 
+import importlib.util
 import logging
+import sys
 
 import hydra
 from omegaconf import DictConfig
 
 from flexid.cli import exit_on_flexid_error
 
+SWEEPER_PLUGIN = "hydra_plugins.hydra_optuna_sweeper"  # the 'sweep' extra: hydra-optuna-sweeper
+
 
 @hydra.main(config_path="pkg://flexid.conf", config_name="train", version_base="1.3")
 @exit_on_flexid_error("flexid-train")
-def main(cfg: DictConfig) -> float | None:
+def _train(cfg: DictConfig) -> float | None:
     from flexid.training.run import train  # after Hydra has parsed the command line: --help stays fast
 
     # Lightning prints through its own console handler; Hydra's root handler would repeat it.
@@ -23,6 +27,19 @@ def main(cfg: DictConfig) -> float | None:
         logging.getLogger(name).propagate = False
     metrics = train(cfg)
     return metrics.get(cfg.optimized_metric)
+
+
+def main() -> float | None:
+    """``hparams_search=...`` runs Hydra's Optuna sweeper, an optional extra (it holds Optuna
+    below 3 and brings alembic and SQLAlchemy): without it, say how to install it, where Hydra
+    would only report that it cannot find 'hydra/sweeper/optuna'."""
+    asked = [a for a in sys.argv[1:] if a.split("=", 1)[0].lstrip("+~") in ("hparams_search", "hydra/sweeper")
+             and a.split("=", 1)[-1] not in ("null", "basic")]
+    if asked and importlib.util.find_spec(SWEEPER_PLUGIN) is None:
+        print(f"flexid-train: error: {asked[0]} needs Hydra's Optuna sweeper, flexid's 'sweep' extra: "
+              "pip install -c constraints.txt -e '.[sweep]'", file=sys.stderr)
+        sys.exit(2)
+    return _train()
 
 
 if __name__ == "__main__":
