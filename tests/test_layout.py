@@ -8,9 +8,9 @@ from pathlib import Path
 import flexid
 
 PACKAGE = Path(flexid.__file__).resolve().parent
-SHARED = {"__init__", "errors", "atomic", "config"}
+SHARED = {"__init__", "errors", "atomic", "config", "progress"}
 # What each stage may import besides itself. ``shared`` is the top level: errors, atomic writes,
-# config composition; the public API (``flexid/__init__.py``) re-exports the data stage.
+# config composition, progress bars; the public API (``flexid/__init__.py``) re-exports the data stage.
 MAY_IMPORT = {
     "shared": set(),
     "data": {"shared"},

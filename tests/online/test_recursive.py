@@ -32,6 +32,21 @@ def test_constant_trace_rls_converges_to_known_coefficients(noise, tolerance):
     assert np.trace(rls.P) == pytest.approx(rls.trace)
 
 
+def test_a_named_stream_shows_its_progress_and_learns_as_an_unnamed_one(monkeypatch, capsys):
+    """The bar is drawn between timed updates: the learner and its predictions are the same."""
+    import flexid.progress
+
+    rng = np.random.default_rng(2)
+    regressors, targets = linear_stream(rng, 1000, rng.normal(size=(5, 2)), noise=0.01)
+    monkeypatch.setenv("FLEXID_PROGRESS", "1")
+    monkeypatch.setattr(flexid.progress.tqdm, "update", lambda bar, n=1: updates.append(n), raising=True)
+    updates = []
+    shown = run_online(ConstantTraceRLS(5, 2), regressors, targets, desc="te1")
+    assert "te1" in capsys.readouterr().err and updates == [100] * 10  # one update a second of 100-Hz log
+    plain = run_online(ConstantTraceRLS(5, 2), regressors, targets)
+    np.testing.assert_array_equal(shown.predictions, plain.predictions)
+
+
 def test_constant_trace_keeps_tracking_where_plain_rls_freezes():
     rng = np.random.default_rng(1)
     before = rng.normal(size=(5, 1))

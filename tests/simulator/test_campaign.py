@@ -60,12 +60,16 @@ def test_refuses_to_overwrite_a_different_campaign(tmp_path):
         check_output_dir(tmp_path, "mine", overwrite=False)
 
 
-def test_small_campaign_round_trip(tmp_path):
+def test_small_campaign_round_trip(tmp_path, monkeypatch, capsys):
     from flexid.data.sortie_file import read_sortie
 
     cfg = _config([f"out_dir={tmp_path}", "campaign.n_sorties=2", "campaign.duration_s=30",
                    "campaign.dropouts.sorties=[1]"])
+    monkeypatch.setenv("FLEXID_PROGRESS", "1")  # as on a terminal
     manifest = generate_campaign(cfg)
+    drawn = capsys.readouterr().err  # the kernel's sorties counted as they land, then their writing
+    assert "flying" in drawn and "2/2" in drawn and "writing" in drawn
+    monkeypatch.delenv("FLEXID_PROGRESS")
     on_disk = yaml.safe_load((tmp_path / "manifest.yaml").read_text())
     assert on_disk["fingerprint"] == manifest["fingerprint"] and on_disk["simulated"] is True
     assert sorted(on_disk["split"]["train"] + on_disk["split"]["test"]) == ["eolo-sim-01", "eolo-sim-02"]

@@ -29,7 +29,7 @@ def main(cfg: DictConfig) -> None:
     print(f"\n{channel_table(metrics, 'one_step', subject=summary['subject'])}")
     if "switching_count" in summary:
         print("\nMSE on normalised targets: " + ", ".join(f"{k} {v:.4g}" for k, v in summary["normalised_mse"].items()))
-        print(f"switches (criterion 1, criterion 2) per sortie: "
+        print("switches (criterion 1, criterion 2) per sortie: "
               + ", ".join(f"{s} {c['criterion 1']}/{c['criterion 2']}" for s, c in summary["switching_count"].items()))
     print("\n%RMSE (mean over outputs): " + ", ".join(f"{k} {v['mean']:.3g}" for k, v in summary["pct_rmse"].items()))
     print(f"per-step time: mean {summary['mean_ms']:.3f} ms, median {summary['median_ms']:.3f} ms, "

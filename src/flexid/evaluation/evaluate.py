@@ -33,6 +33,7 @@ from flexid.data.sortie import SortieWarning
 from flexid.data.sortie_file import read_sortie
 from flexid.data.windows import window_starts
 from flexid.errors import ConfigError, MissingChannelsError
+from flexid.progress import progress
 from flexid.evaluation.free_run import column_major, free_run, one_step, streaming_disagreement
 from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, errors, skill
 from flexid.evaluation.predictors import Persistence
@@ -563,16 +564,20 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     for predictor in predictors.values():
         column_major(predictor)
     metric_rows, horizon_rows, maneuver_rows, traces = [], [], [], {}
+    bar = progress(desc=f"evaluating on {len(sorties)} sorties", total=len(plans[0]) * len(predictors),
+                   unit="prediction")
     for mode in plans[0]:
         starts = np.concatenate([plan[mode][0] + offset for plan, offset in zip(plans, offsets)])
         owner = np.concatenate([np.full(len(plan[mode][0]), k) for k, plan in enumerate(plans)])
-        if mode == "one_step":
-            predicted_all = {name: one_step(p, rows, starts + span - windows[name], windows[name], feedback,
-                                            int(cfg.batch_size)) for name, p in predictors.items()}
-        else:
-            steps = np.concatenate([np.broadcast_to(plan[mode][1], plan[mode][0].shape) for plan in plans])
-            predicted_all = {name: free_run(p, rows, starts + span - windows[name], steps, windows[name], feedback)
-                             for name, p in predictors.items()}
+        steps = (None if mode == "one_step" else
+                 np.concatenate([np.broadcast_to(plan[mode][1], plan[mode][0].shape) for plan in plans]))
+        predicted_all = {}
+        for name, p in predictors.items():
+            bar.set_postfix_str(f"{mode.replace('_', '-')}, {name}")
+            first = starts + span - windows[name]
+            predicted_all[name] = (one_step(p, rows, first, windows[name], feedback, int(cfg.batch_size))
+                                   if steps is None else free_run(p, rows, first, steps, windows[name], feedback))
+            bar.update()
         pooled = {"measured": [], "labels": [], "predicted": {name: [] for name in predictors}}
         for k, sortie in enumerate(sorties):
             mine = owner == k
@@ -611,6 +616,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
         if any(s.maneuvers for s in sorties):
             maneuver_rows += maneuver_errors(all_measured, all_predicted, np.concatenate(pooled["labels"]), wrapping,
                                              mode, scored)
+    bar.close()
 
     metrics = pd.DataFrame(metric_rows)
     metrics.insert(0, "run", run_name)

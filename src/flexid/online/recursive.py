@@ -83,6 +83,8 @@ import numpy as np
 from scipy.linalg import lapack
 from scipy.linalg.blas import dgemm
 
+from flexid.progress import progress
+
 
 class OnlineLearner(Protocol):
     """What ``run_online`` needs: one-step prediction and learning, one sample at a time."""
@@ -111,10 +113,14 @@ class OnlineRun:
     step_cpu_seconds: np.ndarray | None = None
 
 
-def run_online(learner: OnlineLearner, inputs: np.ndarray, targets: np.ndarray) -> OnlineRun:
+PROGRESS_EVERY = 100  # samples between a progress bar's updates: 1 s of a 100-Hz log
+
+
+def run_online(learner: OnlineLearner, inputs: np.ndarray, targets: np.ndarray, desc: str | None = None) -> OnlineRun:
     """Stream ``inputs`` (T, n_inputs) and ``targets`` (T, n_outputs) through ``learner`` in order,
     recording each one-step-ahead prediction, the wall and CPU time of each update and the unit
-    count.
+    count. ``desc``: a progress bar so named (on a terminal), with the mean time of the updates of
+    the last second; it is drawn between timed steps, so the times do not include it.
 
     Python's cyclic garbage collector is paused for the stream, as a real-time loop would pause
     it: a collection walks every object of the process (in ``flexid-online``, the data module,
@@ -127,6 +133,8 @@ def run_online(learner: OnlineLearner, inputs: np.ndarray, targets: np.ndarray) 
     step_seconds = np.empty(len(inputs))
     cpu_seconds = np.empty(len(inputs))
     n_hidden = np.empty(len(inputs), dtype=np.int64)
+    bar = progress(desc=desc, total=len(inputs), unit="sample") if desc else None
+    shown = bar is not None and not bar.disable
     collecting = gc.isenabled()
     gc.disable()
     try:
@@ -137,9 +145,15 @@ def run_online(learner: OnlineLearner, inputs: np.ndarray, targets: np.ndarray) 
             step_seconds[t] = time.perf_counter() - start
             cpu_seconds[t] = time.thread_time() - cpu_start
             n_hidden[t] = learner.n_hidden
+            if shown and (t + 1) % PROGRESS_EVERY == 0:
+                recent = step_seconds[t + 1 - PROGRESS_EVERY:t + 1].mean()
+                bar.set_postfix_str(f"{1e3 * recent:.2f} ms/step", refresh=False)
+                bar.update(PROGRESS_EVERY)
     finally:
         if collecting:
             gc.enable()
+        if bar is not None:
+            bar.close()
     return OnlineRun(predictions, step_seconds, n_hidden, cpu_seconds)
 
 

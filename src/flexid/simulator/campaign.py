@@ -28,6 +28,7 @@ from scipy import signal
 from flexid.atomic import write_atomic
 from flexid.data.sortie import Sortie
 from flexid.errors import ConfigError
+from flexid.progress import polled, progress
 from flexid.simulator import autopilot as ap
 from flexid.simulator.aircraft import AIR_DENSITY_KGPM3, Aircraft, pack_parameters
 from flexid.simulator.derivatives import derivative_table
@@ -178,9 +179,11 @@ def integrate(prepared: list[PreparedSortie], settings: SimulatorSettings) -> li
         zi,
         outs,
     )
+    finished = np.zeros(len(prepared), dtype=np.int64)
     # Sorties differ in length: hand them out one at a time so both cores stay busy.
-    with numba.parallel_chunksize(1):
-        run_batch(*args)
+    with numba.parallel_chunksize(1), polled(lambda: int(finished.sum()), desc="flying", total=len(prepared),
+                                             unit="sortie"):
+        run_batch(*args, finished)
     return [outs[offsets[i]:offsets[i + 1]] for i in range(len(prepared))]
 
 
@@ -247,7 +250,7 @@ def to_sortie(p: PreparedSortie, record: np.ndarray, settings: SimulatorSettings
 def simulate_sorties(specs: list[SortieSpec], settings: SimulatorSettings | None = None, return_records: bool = False):
     """Fly the sorties; returns their Sortie objects (and the raw kernel records if asked)."""
     settings = settings or SimulatorSettings()
-    prepared = [prepare(s, settings) for s in specs]
+    prepared = [prepare(s, settings) for s in progress(specs, desc="planning", unit="sortie")]
     records = integrate(prepared, settings)
     import warnings
 
@@ -380,7 +383,7 @@ def generate_campaign(cfg: dict) -> dict:
         if old.stem not in {s.id for s in sorties}:
             old.unlink()
     entries = []
-    for spec, sortie in zip(specs, sorties):
+    for spec, sortie in progress(list(zip(specs, sorties)), desc="writing", unit="sortie"):
         path = write_sortie(out_dir / f"{sortie.id}.mcap", sortie)
         entries.append({
             "id": sortie.id,

@@ -278,17 +278,19 @@ def run_sortie(x0, ap_memory0, schedule, noise, substeps, dt, w20_mps, gains, pa
             x[c] += dt / 6.0 * (k1[c] + 2.0 * k2[c] + 2.0 * k3[c] + k4[c])
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def run_batch(x0, ap_memory0, schedules, schedule_offsets, noises, substeps, dt, w20_mps, gains, params,
-              strip_geometry, strip_modes, point_modes, modal, sos, zi_unit, outs):
+              strip_geometry, strip_modes, point_modes, modal, sos, zi_unit, outs, finished):
     """Several sorties in parallel. Per-sortie arrays carry a leading sortie axis; schedules,
     noises and outputs are concatenated along time, sortie s owning rows
-    ``schedule_offsets[s]:schedule_offsets[s + 1]`` (noise rows × substeps)."""
+    ``schedule_offsets[s]:schedule_offsets[s + 1]`` (noise rows × substeps). ``finished[s]`` is
+    set to 1 when sortie s is done: without the GIL (``nogil``), a progress bar reads it."""
     for s in prange(x0.shape[0]):
         a, b = schedule_offsets[s], schedule_offsets[s + 1]
         run_sortie(x0[s], ap_memory0[s], schedules[a:b], noises[a * substeps:b * substeps], substeps, dt,
                    w20_mps[s], gains, params[s], strip_geometry[s], strip_modes[s], point_modes[s], modal[s],
                    sos, zi_unit, outs[a:b])
+        finished[s] = 1
 
 
 def derivative(x, cmd, params, structure, gust=None):

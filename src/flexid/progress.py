@@ -1,0 +1,56 @@
+"""Progress bars for long work: shown on a terminal, silent where output is not one (CI logs,
+pipes, files), so that logs hold results and not a bar's redraws.
+
+``FLEXID_PROGRESS=1`` forces them on, ``0`` off; otherwise they show when stderr is a terminal
+and ``CI`` is unset (every CI service sets it).
+"""
+from __future__ import annotations
+
+import os
+import sys
+import threading
+from contextlib import contextmanager
+from typing import Callable, Iterable, Iterator
+
+from tqdm import tqdm
+
+
+def enabled() -> bool:
+    forced = os.environ.get("FLEXID_PROGRESS")
+    if forced is not None:
+        return forced.strip().lower() not in ("", "0", "false", "no")
+    return sys.stderr.isatty() and not os.environ.get("CI")
+
+
+def progress(iterable: Iterable | None = None, *, desc: str, total: int | None = None, unit: str = "it") -> tqdm:
+    """``tqdm`` over ``iterable`` (or updated by hand), on stderr, gone once done; disabled off a
+    terminal (:func:`enabled`)."""
+    return tqdm(iterable, desc=desc, total=total, unit=unit, file=sys.stderr, leave=False,
+                dynamic_ncols=sys.stderr.isatty(), disable=not enabled())
+
+
+@contextmanager
+def polled(done: Callable[[], int], *, desc: str, total: int, unit: str = "it",
+           every_s: float = 0.5) -> Iterator[tqdm]:
+    """A bar for work that cannot report itself (a compiled kernel that releases the GIL): a
+    thread reads ``done()`` every ``every_s`` seconds while the ``with`` body runs, and once more
+    at its end; the bar is yielded."""
+    bar = progress(desc=desc, total=total, unit=unit)
+    if bar.disable:
+        yield bar
+        return
+    stop = threading.Event()
+
+    def poll():
+        while not stop.wait(every_s):
+            bar.update(done() - bar.n)
+
+    thread = threading.Thread(target=poll, daemon=True)
+    thread.start()
+    try:
+        yield bar
+    finally:
+        stop.set()
+        thread.join()
+        bar.update(done() - bar.n)
+        bar.close()
