@@ -30,6 +30,11 @@ baselines:
   tuned_arx: true
   tuned_arx_lags: [1, 2, 3, 5, 10, 20]
   tuned_arx_ridges: [1.0e-8, 1.0e-6, 1.0e-4, 1.0e-2]
+  # Its exogenous inputs are held within their training range widened by this many ranges on
+  # either side (null: not held): a control held nearly still in training is not extrapolated a
+  # thousand stds where it moves. At 0.5 no input of the default campaign's validation or
+  # held-out sorties reaches the edge (at 0, the rudder of eolo-sim-09 would, on 125 rows).
+  tuned_arx_envelope: 0.5
 # An LSTM: window re-runs every window from a zero state (the model as trained, ~50 recurrent
 # steps per prediction); stream carries the state from row to row (one step per prediction,
 # ~6x faster overall); auto checks the two against each other on the held-out sorties and

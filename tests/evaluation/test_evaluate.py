@@ -60,6 +60,8 @@ def test_evaluation_scores_every_mode_on_the_same_samples(trained_runs, model, t
     span = max(evaluation.window, tuned_lag)  # the longest window among the predictors
     assert any(f"lag order {tuned_lag} " in note for note in evaluation.notes)
     assert any("every predictor is scored from row 12" in note for note in evaluation.notes) == (span == 12)
+    # the test sorties' random walks wander out of the training range: the tuned ARX's envelope says so
+    assert any(n.startswith("EXTRAPOLATION: the tuned ARX holds ") and " in te" in n for n in evaluation.notes)
     one_step = metrics[(metrics["mode"] == "one_step") & (metrics.channel == "airspeed_mps")].set_index(
         ["sortie", "predictor"]).n
     # te1 has a gap: segments of 150 and 247 rows each lose `span` rows to the first window
@@ -83,7 +85,8 @@ def test_the_tuned_arx_of_one_lag_and_the_smallest_ridge_is_the_runs_own_arx_on_
     windows: given the same lag, ridge and (stride 1) windows they are the same model."""
     campaign, runs = trained_runs
     evaluation = evaluate(evaluate_config(runs["ffnn"], "baselines.tuned_arx_lags=[1]",
-                                          "baselines.tuned_arx_ridges=[1.0e-8]", "baselines.arx_max_windows=1000000"))
+                                          "baselines.tuned_arx_ridges=[1.0e-8]", "baselines.arx_max_windows=1000000",
+                                          "baselines.tuned_arx_envelope=null"))  # the random walks leave it
     pooled = evaluation.metrics[(evaluation.metrics.sortie == "all") & (evaluation.metrics.channel != "mean")]
     rmse = pooled.pivot_table(index=["mode", "channel"], columns="predictor", values="rmse")
     np.testing.assert_allclose(rmse["linear_arx_tuned"], rmse["linear_arx"], rtol=1e-4)

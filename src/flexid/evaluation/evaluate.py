@@ -36,7 +36,7 @@ from flexid.errors import ConfigError, MissingChannelsError
 from flexid.progress import progress
 from flexid.evaluation.free_run import column_major, free_run, one_step, streaming_disagreement
 from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, errors, skill
-from flexid.evaluation.predictors import Persistence
+from flexid.evaluation.predictors import InputEnvelope, Persistence
 from flexid.models.linear import LinearARX, NormalEquations
 from flexid.models.start_encoder import StartEncoder
 from flexid.training.module import IdentificationModule
@@ -253,11 +253,13 @@ def fit_linear_arx(datamodule: SortieDataModule, max_windows: int, ridge: float,
     return LinearARX.fit(batches, ridge=ridge), len(ids)
 
 
-def fit_tuned_arx(run_data: dict, data_dir: Path, module: IdentificationModule, lags,
-                  ridges) -> tuple[LinearARX, str]:
+def fit_tuned_arx(run_data: dict, data_dir: Path, module: IdentificationModule, lags, ridges,
+                  envelope: float | None = None) -> tuple[LinearARX | InputEnvelope, str]:
     """The linear ARX worth beating: least squares on every training window (stride 1, not the
     run's), its lag order and ridge chosen by the one-step error on the run's validation sorties
-    (:meth:`LinearARX.tune`); returns it and a line for the report's notes."""
+    (:meth:`LinearARX.tune`); its exogenous inputs held within their training range widened by
+    ``envelope`` ranges on either side (:class:`~flexid.evaluation.predictors.InputEnvelope`;
+    None: not held). Returns it and a line for the report's notes."""
     longest = max(int(lag) for lag in lags)
     # One-row windows at stride 1: every row beside its target, in runs of consecutive rows
     # (a segment's rows with a target), from which the normal equations of every window follow.
@@ -284,7 +286,13 @@ def fit_tuned_arx(run_data: dict, data_dir: Path, module: IdentificationModule, 
             f"{', '.join(datamodule.sortie_ids('validation'))} (mean RMSE in normalised targets {scores[lag, ridge]:.4g}; "
             f"the smallest lag, then the largest ridge, within 0.5 % of the best {min(scores.values()):.4g}); least "
             f"squares on all {arx_windows:,} training windows")
-    return arx, note
+    if envelope is None:
+        return arx, note
+    rows, _ = datamodule.split_rows("train")
+    fed_back = sorted({int(j) for j in module.normalizer.target_source if int(j) >= 0})
+    note += (f"; its exogenous inputs held within their training range widened by {float(envelope):g} times that "
+             f"range on either side (baselines.tuned_arx_envelope)")
+    return InputEnvelope.of_rows(arx, rows, fed_back, float(envelope)), note
 
 
 NEAR_COPY_CORRELATION = 0.99
@@ -531,9 +539,14 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     windows = dict.fromkeys(predictors, window)
     if cfg.baselines.tuned_arx:
         tuned, note = fit_tuned_arx(run_data, data_dir, module, cfg.baselines.tuned_arx_lags,
-                                    cfg.baselines.tuned_arx_ridges)
+                                    cfg.baselines.tuned_arx_ridges, cfg.baselines.get("tuned_arx_envelope"))
         predictors["linear_arx_tuned"], windows["linear_arx_tuned"] = tuned.eval(), tuned.window
         notes.append(note)
+        for sortie in sorties if isinstance(tuned, InputEnvelope) else ():
+            held = tuned.outside(sortie.rows)
+            for j in torch.nonzero(held).flatten().tolist():
+                notes.append(f"EXTRAPOLATION: the tuned ARX holds {channels.feature_names[j]} at the edge of its "
+                             f"training envelope in {sortie.id} ({int(held[j]):,} rows)")
     span = max(windows.values())
     if span > window:
         notes.append(f"every predictor is scored from row {span} of each segment on (the tuned ARX's {span} lags), "
