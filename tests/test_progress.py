@@ -40,3 +40,19 @@ def test_a_polled_bar_follows_work_it_cannot_see_and_ends_at_its_count(monkeypat
             done[0] += 1
     assert seen[-1] >= 1 and bar.n == 4  # followed while it ran, then the final count
     assert "kernel" in capsys.readouterr().err
+
+
+def test_a_file_read_through_its_bar_moves_it_to_the_furthest_byte(monkeypatch, tmp_path):
+    from flexid.progress import ReadProgress
+
+    monkeypatch.setenv("FLEXID_PROGRESS", "1")
+    data = bytes(range(256)) * (3 * ReadProgress.STEP // 256 + 7)
+    (tmp_path / "log.bin").write_bytes(data)
+    with open(tmp_path / "log.bin", "rb") as stream, progress(desc="reading", total=len(data)) as bar:
+        wrapped = ReadProgress(stream, bar)
+        assert wrapped.read(10) == data[:10] and bar.n == 0  # under a megabyte: not yet moved
+        wrapped.seek(2 * ReadProgress.STEP)
+        assert wrapped.read(5) == data[2 * ReadProgress.STEP:2 * ReadProgress.STEP + 5]
+        assert bar.n == 2 * ReadProgress.STEP + 5 and wrapped.tell() == bar.n
+        rest = wrapped.read()
+        assert wrapped.read(1) == b"" and bar.n == len(data) and len(rest) == len(data) - bar.n + len(rest)

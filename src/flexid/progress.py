@@ -10,7 +10,7 @@ import os
 import sys
 import threading
 from contextlib import contextmanager
-from typing import Callable, Iterable, Iterator
+from typing import BinaryIO, Callable, Iterable, Iterator, TextIO
 
 from tqdm import tqdm
 
@@ -22,11 +22,34 @@ def enabled() -> bool:
     return sys.stderr.isatty() and not os.environ.get("CI")
 
 
-def progress(iterable: Iterable | None = None, *, desc: str, total: int | None = None, unit: str = "it") -> tqdm:
-    """``tqdm`` over ``iterable`` (or updated by hand), on stderr, gone once done; disabled off a
-    terminal (:func:`enabled`)."""
-    return tqdm(iterable, desc=desc, total=total, unit=unit, file=sys.stderr, leave=False,
-                dynamic_ncols=sys.stderr.isatty(), disable=not enabled())
+def progress(iterable: Iterable | None = None, *, desc: str, total: int | None = None, unit: str = "it",
+             file: TextIO | None = None, **options) -> tqdm:
+    """``tqdm`` over ``iterable`` (or updated by hand), on stderr (or ``file``), gone once done;
+    disabled off a terminal (:func:`enabled`). ``options``: more of tqdm's (``unit_scale``)."""
+    return tqdm(iterable, desc=desc, total=total, unit=unit, file=file or sys.stderr, leave=False,
+                dynamic_ncols=sys.stderr.isatty(), disable=not enabled(), **options)
+
+
+class ReadProgress:
+    """A binary file whose reads move ``bar`` to the furthest byte read, for a library that
+    parses a whole file and reports nothing (pyulog); every other call goes to the file."""
+
+    STEP = 1 << 20  # the bar moves a megabyte at a time: per-read bookkeeping stays two compares
+
+    def __init__(self, stream: BinaryIO, bar: tqdm):
+        self._stream, self._bar, self._next = stream, bar, self.STEP
+
+    def read(self, size: int = -1) -> bytes:
+        data = self._stream.read(size)
+        if not self._bar.disable:
+            position = self._stream.tell()
+            if position >= self._next or not data:
+                self._bar.update(max(0, position - self._bar.n))
+                self._next = position + self.STEP
+        return data
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
 
 
 @contextmanager

@@ -94,3 +94,14 @@ def test_bad_dataflash_input_is_a_one_line_error_naming_the_closest_names(tmp_pa
     assert failed.returncode == 2 and failed.stderr.strip().splitlines() == [
         f"flexid-data: error: {tmp_path / 'noise.bin'}: not an ArduPilot DataFlash log (it does not begin with an "
         f"FMT message)"]
+
+
+def test_on_a_terminal_the_indexer_s_progress_is_drawn_and_the_log_reads_the_same(tmp_path, monkeypatch, capfd):
+    """pymavlink reports its indexing in percent; the bar draws on the terminal's stderr while the
+    reader's own chatter on that stream is still captured and counted."""
+    write_dataflash(tmp_path / "whole.bin")
+    plain = inspect_log(tmp_path / "whole.bin")
+    monkeypatch.setenv("FLEXID_PROGRESS", "1")
+    shown = inspect_log(tmp_path / "whole.bin")
+    assert "indexing whole.bin" in capfd.readouterr().err
+    assert repr(shown) == repr(plain)  # (a NaN in a summary is unequal to itself)

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from flexid.data.ulog import inspect_ulog
@@ -80,3 +81,16 @@ def test_the_command_prints_text_and_json_and_bad_files_are_one_line_errors(tmp_
                                                   f"(Invalid file format (Failed to parse header))"]
     with pytest.raises(FlightLogError, match="no such file"):
         inspect_ulog(tmp_path / "missing.ulg")
+
+
+def test_on_a_terminal_reading_draws_the_bytes_read_and_the_log_reads_the_same(monkeypatch, capsys):
+    from flexid.data.ulog import read_ulog
+
+    plain = read_ulog(MULTICOPTER)
+    monkeypatch.setenv("FLEXID_PROGRESS", "1")
+    shown = read_ulog(MULTICOPTER)
+    assert "reading sample.ulg" in capsys.readouterr().err
+    key = lambda log: [(d.name, d.multi_id, len(d.data["timestamp"])) for d in log.data_list]  # noqa: E731
+    assert key(shown) == key(plain) and len(key(plain)) > 10
+    for a, b in zip(shown.data_list, plain.data_list):
+        assert all(np.array_equal(a.data[f], b.data[f]) for f in a.data)

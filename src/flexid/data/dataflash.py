@@ -24,6 +24,7 @@ from flexid.data.flight_logs import (FORMATS, FieldReference, LogSummary, closes
                                      topic_summary)
 from flexid.data.sortie import SortieWarning
 from flexid.errors import FlightLogError
+from flexid.progress import progress
 
 # Every DataFlash log begins with the FMT message that defines FMT: its header and type byte.
 MAGIC = b"\xa3\x95\x80"
@@ -50,10 +51,13 @@ def read_dataflash(path: str | Path):
     sys.stderr.flush()
     with tempfile.TemporaryFile() as captured:
         saved = [os.dup(1), os.dup(2)]
+        # the progress bar (the indexer reports its percentage) draws on the terminal's stderr
+        terminal = os.fdopen(os.dup(saved[1]), "w")
+        bar = progress(desc=f"indexing {path.name}", total=100, unit="%", file=terminal)
         os.dup2(captured.fileno(), 1)
         os.dup2(captured.fileno(), 2)
         try:
-            log = DFReader.DFReader_binary(str(path))
+            log = DFReader.DFReader_binary(str(path), progress_callback=lambda percent: bar.update(percent - bar.n))
         except Exception as error:  # the reader's own exceptions are plain Exceptions
             raise FlightLogError(path, f"corrupted ArduPilot DataFlash log ({error})") from None
         finally:
@@ -62,6 +66,8 @@ def read_dataflash(path: str | Path):
             for fd, copy in zip((1, 2), saved):
                 os.dup2(copy, fd)
                 os.close(copy)
+            bar.close()
+            terminal.close()
         captured.seek(0)
         skipped = sum(1 for line in captured.read().decode(errors="replace").splitlines() if "bad header" in line)
     return log, skipped

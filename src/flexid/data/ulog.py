@@ -8,6 +8,7 @@ from pathlib import Path
 from flexid.data.flight_logs import (FORMATS, FieldReference, LogSummary, closest, field_series, summary_span,
                                      topic_summary)
 from flexid.errors import FlightLogError
+from flexid.progress import ReadProgress, progress
 
 
 def read_ulog(path: str | Path, topics: list[str] | None = None):
@@ -20,7 +21,9 @@ def read_ulog(path: str | Path, topics: list[str] | None = None):
     if not path.is_file():
         raise FlightLogError(path, "no such file")
     try:
-        return ULog(str(path), message_name_filter_list=topics)
+        with open(path, "rb") as stream, progress(desc=f"reading {path.name}", total=path.stat().st_size, unit="B",
+                                                   unit_scale=True) as bar:
+            return ULog(ReadProgress(stream, bar), message_name_filter_list=topics)
     except ULogException as error:
         raise FlightLogError(path, f"not a readable PX4 ULog ({error})") from None
     except (ValueError, IndexError, KeyError, UnicodeDecodeError) as error:  # a header that lies
