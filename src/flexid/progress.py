@@ -32,21 +32,27 @@ def progress(iterable: Iterable | None = None, *, desc: str, total: int | None =
 
 class ReadProgress:
     """A binary file whose reads move ``bar`` to the furthest byte read, for a library that
-    parses a whole file and reports nothing (pyulog); every other call goes to the file."""
+    parses a whole file and reports nothing (pyulog reads each message as two small reads); every
+    other call goes to the file. Wrap only where the bar is shown: each read costs a Python call."""
 
-    STEP = 1 << 20  # the bar moves a megabyte at a time: per-read bookkeeping stays two compares
+    STEP = 1 << 20  # the bar moves a megabyte at a time
 
     def __init__(self, stream: BinaryIO, bar: tqdm):
-        self._stream, self._bar, self._next = stream, bar, self.STEP
+        self._stream, self._bar = stream, bar
+        self._position = stream.tell()
+        self._next = self._position + self.STEP
 
     def read(self, size: int = -1) -> bytes:
         data = self._stream.read(size)
-        if not self._bar.disable:
-            position = self._stream.tell()
-            if position >= self._next or not data:
-                self._bar.update(max(0, position - self._bar.n))
-                self._next = position + self.STEP
+        self._position += len(data)
+        if self._position >= self._next or not data:
+            self._bar.update(max(0, self._position - self._bar.n))
+            self._next = self._position + self.STEP
         return data
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        self._position = self._stream.seek(offset, whence)
+        return self._position
 
     def __getattr__(self, name):
         return getattr(self._stream, name)

@@ -23,7 +23,7 @@ def read_ulog(path: str | Path, topics: list[str] | None = None):
     try:
         with open(path, "rb") as stream, progress(desc=f"reading {path.name}", total=path.stat().st_size, unit="B",
                                                    unit_scale=True) as bar:
-            return ULog(ReadProgress(stream, bar), message_name_filter_list=topics)
+            return ULog(stream if bar.disable else ReadProgress(stream, bar), message_name_filter_list=topics)
     except ULogException as error:
         raise FlightLogError(path, f"not a readable PX4 ULog ({error})") from None
     except (ValueError, IndexError, KeyError, UnicodeDecodeError) as error:  # a header that lies
