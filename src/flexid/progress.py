@@ -30,6 +30,12 @@ def progress(iterable: Iterable | None = None, *, desc: str, total: int | None =
                 dynamic_ncols=sys.stderr.isatty(), disable=not enabled(), **options)
 
 
+def printing():
+    """A context in which the open bars step aside for printed results (cleared, then redrawn
+    below them), so that a result printed between two updates is not drawn over."""
+    return tqdm.external_write_mode(file=sys.stdout)
+
+
 class ReadProgress:
     """A binary file whose reads move ``bar`` to the furthest byte read, for a library that
     parses a whole file and reports nothing (pyulog reads each message as two small reads); every

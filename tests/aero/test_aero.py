@@ -247,9 +247,9 @@ def flown_campaign(tmp_path_factory) -> Path:
     return folder
 
 
-def _run(*command, cwd):
+def _run(*command, cwd, env=None):
     return subprocess.run([str(BIN / command[0]), *command[1:]], capture_output=True, text=True, timeout=300,
-                          env=ENV, cwd=cwd)
+                          env={**ENV, **(env or {})}, cwd=cwd)
 
 
 def test_flexid_coefficients_writes_derived_channels_a_figure_and_least_squares(flown_campaign, tmp_path):
@@ -263,6 +263,11 @@ def test_flexid_coefficients_writes_derived_channels_a_figure_and_least_squares(
     assert "Clp" in (tmp_path / "out" / "s3.least_squares.md").read_text()
     bad = _run("flexid-coefficients", str(tmp_path / "missing.mcap"), cwd=tmp_path)
     assert bad.returncode == 2 and "missing.mcap" in bad.stderr and "Traceback" not in bad.stderr
+    # as on a terminal: a bar on stderr, the same results on stdout
+    shown = _run("flexid-coefficients", str(flown_campaign / "s3.mcap"), "--out", str(tmp_path / "again"),
+                 "--no-plot", cwd=tmp_path, env={"FLEXID_PROGRESS": "1"})
+    assert shown.returncode == 0 and "coefficients:" in shown.stderr
+    assert shown.stdout.replace("again", "out") == result.stdout
 
 
 @pytest.fixture(scope="module")

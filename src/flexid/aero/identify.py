@@ -26,6 +26,7 @@ from flexid.data.datamodule import read_manifest, sortie_path
 from flexid.data.derived import read_derived
 from flexid.data.sortie import Sortie
 from flexid.errors import ConfigError
+from flexid.progress import progress
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +129,8 @@ def identify(run, sorties=None, maneuvers=None, delta_fraction: float = 0.05, da
     folder = Path(data_dir) if data_dir else run_data_dir(info)
     ids = held_out_sortie_ids(sorties, run_data, folder)
     manifest = read_manifest(folder)
-    derived = [read_derived(sortie_path(folder, i, manifest, "sortie"), channels, derive, i) for i in ids]
+    derived = [read_derived(sortie_path(folder, i, manifest, "sortie"), channels, derive, i)
+               for i in progress(ids, desc=f"deriving the coefficients of {run_dir.name}'s sorties", unit="sortie")]
     samples = select_samples(derived, maneuvers)
     notes = []
     splits = info.get("splits") or {}

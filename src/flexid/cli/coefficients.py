@@ -42,13 +42,14 @@ def main(argv: list[str] | None = None) -> int:
     from flexid.data.derived import read_derived
     from flexid.data.sortie import SortieWarning
     from flexid.errors import ConfigError
+    from flexid.progress import printing, progress
 
     args = build_parser().parse_args(argv)
     if args.savgol_window_s <= 0:
         raise ConfigError(f"--savgol-window-s must be positive, got {args.savgol_window_s}")
     channels = load_channel_set("coefficients")
     derivation = CoefficientDerivation(args.savgol_window_s)
-    for name in args.sorties:
+    for name in progress(args.sorties, desc="coefficients", unit="sortie"):
         path = Path(name)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", SortieWarning)  # gaps are handled: segments are kept apart
@@ -58,12 +59,14 @@ def main(argv: list[str] | None = None) -> int:
         fits = fit_least_squares(samples, available)
         paths = write_coefficients(derived, fits, Path(args.out), channels, draw=not args.no_plot)
         info = derived.metadata["derived"]["equation_error"]
-        print(f"{path}: {len(derived.frame)} samples in {len(derived.segments)} segment(s); Savitzky-Golay "
-              f"{info['savgol_window_samples']} samples (-3 dB at {info['savgol_cutoff_hz']:g} Hz, zero lag)")
-        for note in info["assumptions"]:
-            print(f"  assumption: {note}")
-        sys.stdout.write(fits_markdown(fits, f"{derived.id}: least squares over {len(samples.frame)} maneuver samples"))
-        print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
+        with printing():
+            print(f"{path}: {len(derived.frame)} samples in {len(derived.segments)} segment(s); Savitzky-Golay "
+                  f"{info['savgol_window_samples']} samples (-3 dB at {info['savgol_cutoff_hz']:g} Hz, zero lag)")
+            for note in info["assumptions"]:
+                print(f"  assumption: {note}")
+            sys.stdout.write(fits_markdown(fits, f"{derived.id}: least squares over {len(samples.frame)} maneuver "
+                                                 f"samples"))
+            print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
     return 0
 
 
