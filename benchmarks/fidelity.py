@@ -64,7 +64,8 @@ BLOCKS = (("eolo", "wing_aided", "wing-aided (`eolo`)"),
           ("eolo", "simulation", "simulation, wing signals predicted (`eolo`)"),
           ("rigid", "wing_aided", "simulation, no wing signals (`rigid`)"))
 # (channels, free-run mode) -> the key of peers.py's CSVs: peers_<key>_<peers>_<settings>.csv
-PEER_KEYS = {("eolo", "wing_aided"): "eolo", ("eolo", "simulation"): "eolo_simulation", ("rigid", "wing_aided"): "rigid"}
+PEER_KEYS = {("eolo", "wing_aided"): "eolo", ("eolo", "simulation"): "eolo_simulation",
+             ("rigid", "wing_aided"): "rigid"}
 PEERS = {"deepsi": "deepSI", "sysidentpy": "sysidentpy"}  # peer -> the module its extra installs
 NO_SIMULATION_MODE = {"sysidentpy"}  # peers.py runs it wing-aided only (one polynomial per output column)
 COLUMNS = ("one-step", "1 s", "5 s", "whole segment")

@@ -307,7 +307,8 @@ def score(sorties: list[HeldOutSortie], plans: list[dict], predictions: dict[str
         counts = [len(m) for m in measured]
         rows = score_predictions(np.concatenate(measured), {n: np.concatenate(v) for n, v in predicted.items()},
                                  campaign.outputs, campaign.wrapping, _pooled_sigma(sorties, counts),
-                                 {"mode": mode, "sortie": "all"}, np.array(campaign.scored) if campaign.scored else None)
+                                 {"mode": mode, "sortie": "all"},
+                                 np.array(campaign.scored) if campaign.scored else None)
         table[mode] = {r["predictor"]: r["nrmse"] for r in rows if r["channel"] == "mean"}
     return pd.DataFrame(table).T
 
