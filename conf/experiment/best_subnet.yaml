@@ -2,9 +2,7 @@
 # The SUBNET recipe (model=subnet: encoder, state transition, output network): trained by
 # simulation error on 1-s rollouts of its own state, the rollout grown over 3 epochs, gradients
 # clipped (a long rollout's gradient can spike), the best epoch picked by the 5-s free-run of
-# the validation sorties among the epochs whose whole validation segments stay within the error of
-# holding their initial state (validation.segments, as best_ffnn and best_lstm pick theirs).
-# Every 10th training window.
+# the validation sorties. Every 10th training window.
 #   flexid-train experiment=best_subnet
 #   flexid-train experiment=best_subnet channels=rigid
 defaults:
@@ -19,11 +17,6 @@ data:
 loss:
   horizon_s: 1.0
   curriculum_epochs: 3
-validation:
-  segments: true
-optimized_metric: val/rmse_norm_free_run_5s_bounded/mean
-optim:
-  monitor: val/rmse_norm_free_run_5s/mean   # the plateau schedule: the plain 5-s error
 trainer:
   max_epochs: 20
   gradient_clip_val: 1.0
