@@ -44,14 +44,15 @@ its KeyboardInterrupt path (its documented early stop: the best model so far is 
 
 - default: ``SUBNET(nx=10, na=20, nb=20)`` (the class defaults), ``fit(n_its=10_000, T=50,
   batch_size=256, val_freq=250)`` (fit's defaults; n_its from deepSI's README);
-- tuned: a state as large as the model needs and a direct path from the inputs to the outputs
-  (nx=20, ``feedthrough=True``), twice the training horizon (T=100, 1 s at 100 Hz, the rollout
-  length of flexid's ``best_subnet``) and 30,000 iterations, stopped at the time cap (15 minutes)
-  if not done by then. Why the first two: the default's 10 states must carry 14 output columns
-  (13 states, heading as two) without feedthrough, where the accelerometers ax, ay, az answer the
-  controls within a step; with them its one-step error was 4x persistence's (0.398 against 0.104 on
-  ``eolo``, 0.497 on ``rigid``) and barely below its own 1-s free-run error (0.379), an encoded state
-  that cannot hold the outputs it starts from.
+- tuned: a larger state and a direct path from the inputs to the outputs (nx=20,
+  ``feedthrough=True``: the default's 10 states carry 14 output columns, 13 states with heading
+  as two, and the accelerometers ax, ay, az answer the controls within a step), twice the
+  training horizon (T=100, 1 s at 100 Hz, the rollout length of flexid's ``best_subnet``) and
+  30,000 iterations, stopped at the time cap (15 minutes) if not done by then. The larger state
+  did not mend the one-step error (rigid: 0.435 against the default's 0.497 and persistence's
+  0.104): SUBNET's error stays near its training loss when the cap stops it (NRMS 0.48-0.50 of
+  the normalised outputs), about as large one step ahead as 5 s ahead, an undertrained model
+  rather than an adapter's slip (its one-step is its own free-run's first step).
 
 **SysIdentPy FROLS** (SysIdentPy 0.9.0): one MISO polynomial NARX per output column (14), each
 fitted by ``FROLS`` (ERR term selection, least-squares parameters): output j is predicted from
