@@ -35,8 +35,9 @@ BASELINES = {"persistence": (0.10, 0.52, 0.79, 0.96), "linear_arx": (0.077, 0.18
 def write_peers(folder, channels: str, persistence_5s: float = 0.79):
     folder.mkdir(parents=True, exist_ok=True)
     frame = pd.DataFrame(
-        {"one-step": [0.10, 0.40, 0.48], "free-run 1 s": [0.52, 0.38, 0.52], "free-run 5 s": [persistence_5s, 0.48, 0.54],
-         "whole segment": [0.96, 0.73, 0.57], "training s": [None, 600.0, 900.0]},
+        {"one-step": [0.10, 0.40, 0.48], "free-run 1 s": [0.52, 0.38, 0.52],
+         "free-run 5 s": [persistence_5s, 0.48, 0.54], "whole segment": [0.96, 0.73, 0.57],
+         "training s": [None, 600.0, 900.0]},
         index=pd.Index(["persistence", "deepSI SUBNET, default: nx=10, T=50", "deepSI SUBNET, tuned: nx=10, T=100"],
                        name=f"predictor (channels={channels})"))
     frame.to_csv(folder / f"peers_{channels}_deepsi_default_tuned.csv")

@@ -147,7 +147,8 @@ def test_over_linear_dynamics_the_fitted_encoder_predicts_one_step_as_the_least_
     assert model._window_gram is gram
     fresh = StartEncoder.over(dynamics, norm, window, 3, [2, 3, 4])
     fresh.fit([(rows[:-1].numpy(), targets[:-1].numpy())], ridge=1e-8)
-    assert torch.equal(model.encoder.weight, fresh.encoder.weight) and torch.equal(model.encoder.bias, fresh.encoder.bias)
+    assert torch.equal(model.encoder.weight, fresh.encoder.weight)
+    assert torch.equal(model.encoder.bias, fresh.encoder.bias)
 
 
 def test_training_rollouts_start_from_the_encoded_rows_as_free_run_does():

@@ -33,12 +33,12 @@ from flexid.data.sortie import SortieWarning
 from flexid.data.sortie_file import read_sortie
 from flexid.data.windows import window_starts
 from flexid.errors import ConfigError, MissingChannelsError
-from flexid.progress import progress
 from flexid.evaluation.free_run import column_major, free_run, one_step, streaming_disagreement
 from flexid.evaluation.metrics import channel_mean, channel_metrics, deviations, errors, skill
 from flexid.evaluation.predictors import InputEnvelope, Persistence
 from flexid.models.linear import LinearARX, NormalEquations
 from flexid.models.start_encoder import StartEncoder
+from flexid.progress import progress
 from flexid.training.module import IdentificationModule
 from flexid.training.rollout import Feedback, StreamingLSTM, is_recurrent
 from flexid.training.run import load_checkpoint

@@ -131,7 +131,8 @@ class NormalEquations:
         ``window`` times fewer operations than the windows' own Gram matrix.
 
         ``gram``: ``XᵀX`` of an earlier call on the same rows (only the targets differ), taken as
-        it is: the rest costs a ``width`` th of it (a start encoder refitted every epoch)."""
+        it is: ``Xᵀy`` alone costs about ``n_targets / width`` of it (a start encoder refitted
+        every epoch)."""
         blocks = sums = cross = cross_bias = squares = None
         count = 0
         for rows, targets in runs:

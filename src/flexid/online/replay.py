@@ -127,7 +127,8 @@ def replay(cfg: DictConfig, run_dir: Path) -> tuple[pd.DataFrame, list[SortieRep
         x, y = datamodule.gather("test", ids)
         learner = copy.deepcopy(prototype)  # fresh: nothing learnt on an earlier sortie
         log.info("%s: streaming %s (%d samples)", learner_name, sortie_id, len(x))
-        run = run_online(learner, (x if window > 1 else x[:, -1]).numpy(), y.numpy(), desc=f"{learner_name} on {sortie_id}")
+        run = run_online(learner, (x if window > 1 else x[:, -1]).numpy(), y.numpy(),
+                         desc=f"{learner_name} on {sortie_id}")
         streams = learner.streams() if hasattr(learner, "streams") else None
         normalised = ({f"{learner_name}_{k}": streams[k] for k in ("criterion1", "criterion2", "online", "offline")}
                       if streams else {learner_name: run.predictions})
