@@ -51,10 +51,12 @@ from pathlib import Path
 
 import pandas as pd
 
+from flexid.atomic import write_atomic
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run as a script: benchmarks/ is not on the path, its parent is
 
-from benchmarks.recipes import run_recipe, summary  # noqa: E402
+from benchmarks.recipes import recipe_dir, run_recipe, summary, training_seconds  # noqa: E402
 
 RECIPES = ("best_ffnn", "best_lstm", "best_subnet")
 LINEAR = "linear_output_error"
@@ -72,11 +74,6 @@ COLUMNS = ("one-step", "1 s", "5 s", "whole segment")
 BEST_LINEAR = ("ARX (tuned)", "linear output-error")
 
 
-def run_dir(out: Path, channels: str, free_run_mode: str, recipe: str) -> Path:
-    """recipes.py's layout: ``<out>/<channels>[_simulation]/<recipe>``."""
-    return out / (channels + ("_simulation" if free_run_mode == "simulation" else "")) / recipe
-
-
 def train(out: Path, recipes: list[str], jobs: int, overrides: list[str], retrain: bool) -> None:
     """Train and evaluate every (block, recipe) not already evaluated; ``jobs`` at once, each on
     one torch thread and logging to ``<run folder>.log`` (their progress would interleave)."""
@@ -85,7 +82,7 @@ def train(out: Path, recipes: list[str], jobs: int, overrides: list[str], retrai
 
     def one(arm):
         channels, mode, recipe = arm
-        folder = run_dir(out, channels, mode, recipe)
+        folder = recipe_dir(out, channels, mode, recipe)
         folder.parent.mkdir(parents=True, exist_ok=True)
         log = folder.with_suffix(".log") if jobs > 1 else None
         if log is not None:
@@ -148,16 +145,11 @@ def run_means(folder: Path) -> pd.DataFrame:
     return table
 
 
-def training_seconds(folder: Path) -> float:
-    timing = folder / "train_seconds.txt"
-    return float(timing.read_text()) if timing.is_file() else float("nan")  # nan: trained elsewhere
-
-
 def block_rows(out: Path, channels: str, mode: str, recipes: list[str], peers_dir: Path | None
                ) -> tuple[pd.DataFrame, list[str], list[str]]:
     """One block: predictor x (COLUMNS, ``training s``), notes on it and its peers' settings."""
     notes, rows, settings = [], {}, []
-    base = run_dir(out, channels, mode, BASELINE_RUN)
+    base = recipe_dir(out, channels, mode, BASELINE_RUN)
     if not (base / "evaluation" / "metrics.csv").is_file():
         raise SystemExit(f"fidelity.py: error: {base}: no evaluation (metrics.csv); the table's "
                          f"persistence and ARX come from the {BASELINE_RUN} run of each block")
@@ -165,7 +157,7 @@ def block_rows(out: Path, channels: str, mode: str, recipes: list[str], peers_di
     rows["persistence"] = {**baselines["persistence"].to_dict(), "training s": float("nan")}
     rows["ARX (tuned)"] = {**baselines["linear_arx_tuned"].to_dict(), "training s": float("nan")}
     for recipe in [LINEAR, *recipes]:
-        folder = run_dir(out, channels, mode, recipe)
+        folder = recipe_dir(out, channels, mode, recipe)
         if not (folder / "evaluation" / "metrics.csv").is_file():
             notes.append(f"{recipe} not trained for this block ({folder})")
             continue
@@ -219,16 +211,14 @@ BEGIN, END = "<!-- fidelity-table: begin (benchmarks/fidelity.py --readme) -->",
 
 
 def write_into(readme: Path, text: str) -> None:
-    """Replace what lies between the README's BEGIN and END markers with ``text``; written to a
-    temporary file and renamed over the README, so a failure leaves it as it was."""
+    """Replace what lies between the README's BEGIN and END markers with ``text``, written
+    atomically (:func:`flexid.atomic.write_atomic`): a failure leaves the README as it was."""
     old = readme.read_text()
     if old.count(BEGIN) != 1 or old.count(END) != 1 or old.index(BEGIN) > old.index(END):
         raise SystemExit(f"fidelity.py: error: {readme}: expected one '{BEGIN}' line before one '{END}' line "
                          "to write the table between")
     new = old[:old.index(BEGIN) + len(BEGIN)] + "\n" + text + old[old.index(END):]
-    temporary = readme.with_name(readme.name + ".tmp")
-    temporary.write_text(new)
-    os.replace(temporary, readme)
+    write_atomic(readme, lambda stream: stream.write(new.encode()))
 
 
 def commit() -> str:

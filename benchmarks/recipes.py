@@ -41,6 +41,17 @@ ABLATION_CHANNELS = ("rigid", "strain", "accel", "eolo")
 FREE_RUN_MODES = ("wing_aided", "simulation")
 
 
+def recipe_dir(out: Path, channels: str, free_run_mode: str, recipe: str) -> Path:
+    """Where a recipe's run is kept: ``<out>/<channels>[_simulation]/<recipe>``."""
+    return out / (channels + ("_simulation" if free_run_mode == "simulation" else "")) / recipe
+
+
+def training_seconds(run_dir: Path) -> float:
+    """The run's training wall time as run_recipe wrote it; NaN where it was trained elsewhere."""
+    timing = run_dir / "train_seconds.txt"
+    return float(timing.read_text()) if timing.is_file() else float("nan")
+
+
 def run_recipe(recipe: str, channels: str, run_dir: Path, extra: list[str], retrain: bool,
                free_run_mode: str = "wing_aided", log: Path | None = None) -> float | None:
     """Train and evaluate one recipe; the training wall time in seconds (None: reused). ``log``:
@@ -96,11 +107,10 @@ def main() -> None:
     rows = []
     for recipe in args.recipes.split(","):
         for channels, free_run_mode in arms(channel_sets, modes):
-            run_dir = args.out / (channels + ("_simulation" if free_run_mode == "simulation" else "")) / recipe
+            run_dir = recipe_dir(args.out, channels, free_run_mode, recipe)
             run_recipe(recipe, channels, run_dir, args.overrides, args.retrain, free_run_mode)
             table, evaluated_mode = summary(run_dir)
-            timing = run_dir / "train_seconds.txt"
-            seconds = float(timing.read_text()) if timing.is_file() else float("nan")  # nan: trained elsewhere
+            seconds = training_seconds(run_dir)
             baselines = {"persistence": "persistence", "linear_arx": "linear ARX",
                          "linear_arx_tuned": "linear ARX tuned"}
             present = [b for b in baselines if b in table]  # evaluations before the tuned ARX lack it

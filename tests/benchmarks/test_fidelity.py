@@ -49,7 +49,7 @@ def tree(tmp_path):
     LSTM and SUBNET recipes beside it."""
     out = tmp_path / "recipes"
     for channels, mode, _ in fidelity.BLOCKS:
-        folder = lambda recipe: fidelity.run_dir(out, channels, mode, recipe)  # noqa: E731
+        folder = lambda recipe: fidelity.recipe_dir(out, channels, mode, recipe)  # noqa: E731
         write_run(folder("best_ffnn"), {"network": (0.0756, 0.12, 0.30, 0.5), **BASELINES}, seconds=1000)
         write_run(folder("best_lstm"), {"network": (0.0755, 0.11, 0.40, 0.6), **BASELINES}, seconds=700)
         write_run(folder("linear_output_error"), {"network": (0.0757, 0.17, 0.35, 0.6), **BASELINES}, seconds=400)
@@ -122,11 +122,11 @@ def test_a_readme_without_the_markers_is_named_and_left_as_it_was(tree, tmp_path
     with pytest.raises(SystemExit, match="README.md: expected one"):
         fidelity.write_into(readme, "table\n")
     assert readme.read_text() == "no markers here\n"
-    assert not list(tmp_path.glob("README.md.tmp"))
+    assert [p.name for p in tmp_path.iterdir() if "README" in p.name] == ["README.md"]  # no temporary file left
 
 
 def test_a_block_without_its_baseline_run_names_the_folder(tree):
     out, peers = tree
-    (fidelity.run_dir(out, "rigid", "wing_aided", "best_ffnn") / "evaluation" / "metrics.csv").unlink()
+    (fidelity.recipe_dir(out, "rigid", "wing_aided", "best_ffnn") / "evaluation" / "metrics.csv").unlink()
     with pytest.raises(SystemExit, match="rigid/best_ffnn: no evaluation"):
         fidelity.block_rows(out, "rigid", "wing_aided", list(fidelity.RECIPES), peers)
