@@ -316,6 +316,10 @@ def test_unknown_time_unit(tmp_path):
     (lambda m: m["channels"]["q_dps"].pop("unit"), r"'channels.q_dps.unit' is required"),
     (lambda m: m["channels"]["q_dps"].__setitem__("scale", "minus one"), r"'channels.q_dps.scale'"),
     (lambda m: m["metadata"].__setitem__("fs_hz", 50), r"metadata may not set \['fs_hz'\]"),
+    # a newer flexid's schema, with a key this one does not know: the version is what is wrong
+    (lambda m: m.update(mapping_version=2, time_zone="UTC"),
+     r"mapping_version 2 is a mapping for a newer flexid \(this one reads version 1\): upgrade flexid"),
+    (lambda m: m.update(mapping_version="two"), r"'mapping_version'"),
 ])
 def test_mapping_schema_errors_name_the_key(tmp_path, edit, message):
     _, mapping = rigid_log(n=2)

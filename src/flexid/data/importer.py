@@ -66,6 +66,9 @@ UNIFORM_TOLERANCE = 0.05
 SPARSE_CHANNEL_FRACTION = 0.10
 # Resampling covers only the time every channel covers; trimming more than this is worth a warning.
 TRIM_WARN_S = 1.0
+# A grid this much denser than the log's rows is a typo in --rate, not resampling (and one of
+# 1e12 points would not fit in memory).
+MAX_GRID_POINTS_PER_ROW = 100
 # Group whose channels are held (zero-order) rather than interpolated when resampling.
 HOLD_GROUPS = ("controls",)
 # Metadata keys the importer writes itself; a mapping's ``metadata`` may not set them.
@@ -175,6 +178,12 @@ class ImportMapping:
     date: Optional[str] = None
     groups: Optional[list[str]] = None
     metadata: dict[str, Any] = field(default_factory=dict)
+    mapping_version: int = 1  # a later flexid that changes the schema raises it (MAPPING_VERSION)
+
+
+# The mapping schema this flexid reads; a mapping that declares a higher one was written for a
+# newer flexid and is refused as such, before any key of it is taken to mean what it meant here.
+MAPPING_VERSION = 1
 
 
 def _key_hint(error: ConfigKeyError) -> str:
@@ -186,11 +195,31 @@ def _key_hint(error: ConfigKeyError) -> str:
     return (f"; did you mean '{close[0]}'?" if close else "") + f" (allowed here: {', '.join(names)})"
 
 
+def _misshapen(raw: Any) -> str:
+    """"'key' must be a mapping: " for the first key whose value is not the kind of node the schema
+    holds there: OmegaConf's merge error for a list where a mapping belongs names no key."""
+    raw = OmegaConf.to_container(raw) if OmegaConf.is_config(raw) else raw
+    if not isinstance(raw, dict):
+        return ""
+    nodes = {"time": dict, "channels": dict, "metadata": dict, "groups": list}
+    keys = [k for k, kind in nodes.items() if raw.get(k) is not None and not isinstance(raw[k], kind)]
+    if isinstance(raw.get("channels"), dict):
+        keys += [f"channels.{name}" for name, channel in raw["channels"].items() if not isinstance(channel, dict)]
+    if not keys:
+        return ""
+    return f"'{keys[0]}' must be a {'list' if keys[0] == 'groups' else 'mapping'}: "
+
+
 def parse_mapping(raw: Any, source: str = "mapping") -> ImportMapping:
     """Validate a plain mapping (dict or OmegaConf node) against :class:`ImportMapping`.
 
     ``source`` names it in errors (the YAML's path). Raises ConfigError naming the key at fault.
     """
+    declared = raw.get("mapping_version") if isinstance(raw, dict) or OmegaConf.is_dict(raw) else None
+    if isinstance(declared, int) and not isinstance(declared, bool) and declared > MAPPING_VERSION:
+        raise ConfigError(f"{source}: mapping_version {declared} is a mapping for a newer flexid (this one reads "
+                          f"version {MAPPING_VERSION}): upgrade flexid, or write the mapping for version "
+                          f"{MAPPING_VERSION}")
     try:
         typed = OmegaConf.merge(OmegaConf.structured(ImportMapping), raw)
         mapping = OmegaConf.to_object(typed)
@@ -199,20 +228,37 @@ def parse_mapping(raw: Any, source: str = "mapping") -> ImportMapping:
     except MissingMandatoryValue as e:
         raise ConfigError(f"{source}: '{e.full_key}' is required") from None
     except ValidationError as e:
-        where = f"'{e.full_key}': " if getattr(e, "full_key", None) else ""
+        where = f"'{e.full_key}': " if getattr(e, "full_key", None) else _misshapen(raw)
         problem = str(getattr(e, "msg", e)).splitlines()[0]
-        if getattr(e, "full_key", "").startswith("channels."):
+        if where.startswith("'channels."):
             problem += " (each channel needs {column: NAME, unit: UNIT})"
         raise ConfigError(f"{source}: {where}{problem}") from None
     except OmegaConfBaseException as e:
-        raise ConfigError(f"{source}: {str(e).splitlines()[0]}") from None
+        where = f"'{e.full_key}': " if getattr(e, "full_key", None) else _misshapen(raw)
+        raise ConfigError(f"{source}: {where}{str(e).splitlines()[0]}") from None
     if not mapping.channels:
         raise ConfigError(f"{source}: 'channels' is empty; map at least one canonical channel to a column")
+    for name, channel in mapping.channels.items():  # a NaN or inf here would empty or overflow the channel
+        for key in ("scale", "offset"):
+            if not math.isfinite(getattr(channel, key)):
+                raise ConfigError(f"{source}: 'channels.{name}.{key}' must be a finite number, "
+                                  f"got {getattr(channel, key)}")
+    if mapping.sortie_id and not _is_file_name(mapping.sortie_id):  # it names the output, <sortie_id>.mcap
+        raise ConfigError(f"{source}: sortie_id {mapping.sortie_id!r} cannot name a file <sortie_id>.mcap: it may not "
+                          f"hold '/', '\\' or NUL, be '.' or '..', or run past {MAX_ID_BYTES} bytes")
     reserved = sorted(set(mapping.metadata) & set(RESERVED_METADATA))
     if reserved:
         raise ConfigError(f"{source}: metadata may not set {reserved}; the importer writes them "
                           f"(aircraft and date go at the top level of the mapping)")
     return mapping
+
+
+MAX_ID_BYTES = 250  # a file name's 255, less ".mcap"
+
+
+def _is_file_name(name: str) -> bool:
+    return (not any(c in name for c in "/\\\0") and name not in (".", "..")
+            and len(name.encode("utf-8", "surrogatepass")) <= MAX_ID_BYTES)
 
 
 def load_mapping(path: str | Path) -> ImportMapping:
@@ -249,8 +295,9 @@ def _log_format(path: Path) -> str:
 def read_log(path: str | Path, columns: list[str]) -> pd.DataFrame:
     """The named columns of a CSV or Parquet log, in file order of rows.
 
-    Raises SortieFileError naming the file and the missing or non-numeric column (the time
-    column may also be a datetime).
+    Raises SortieFileError naming the file and the missing, repeated or non-numeric column (the
+    time column may also be a datetime), or a CSV row with more fields than the header; warns
+    (SortieWarning) of a CSV whose last line has no line end.
     """
     path = Path(path)
     if not path.is_file():
@@ -276,23 +323,63 @@ def read_log(path: str | Path, columns: list[str]) -> pd.DataFrame:
                               f"the file has {len(available)} columns: {', '.join(available[:20])}"
                               + (", ..." if len(available) > 20 else ""))
     try:
-        frame = pd.read_csv(path, usecols=wanted) if fmt == "csv" else pd.read_parquet(path, columns=wanted)
+        if fmt == "csv":
+            # Every column, not usecols=wanted: with usecols pandas stops checking that each row
+            # has as many fields as the header, and reads a row with a stray field shifted.
+            # index_col=False: else a first row with one field too many becomes the index and
+            # shifts every column by one; pandas only warns of that row, so its warning fails.
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", pd.errors.ParserWarning)
+                frame = pd.read_csv(path, index_col=False)
+            header = pd.read_csv(path, header=None, nrows=1, dtype=str, keep_default_na=False).iloc[0].tolist()
+        else:
+            frame = pd.read_parquet(path, columns=wanted)
+            header = wanted
     except Exception as e:
         raise SortieFileError(path, f"cannot be read as {fmt}: {' '.join(str(e).split())}") from None
-    return frame
+    lost = [c for c in wanted if c not in frame.columns]
+    if lost:  # a damaged Parquet footer can name columns its data no longer resolves to
+        raise SortieFileError(path, f"cannot be read as {fmt}: its schema lists {lost} but the data read hold no such "
+                                    f"column", "the file is damaged")
+    repeated = [c for c in wanted if header.count(c) > 1]
+    if repeated:  # pandas would read the first and rename the others: which one is meant cannot be told
+        raise SortieFileError(path, f"column '{repeated[0]}' appears {header.count(repeated[0])} times in the header",
+                              "rename all but the one the mapping means")
+    if fmt == "csv" and path.suffix.lower() == ".csv" and not _ends_with_line_end(path):
+        warnings.warn(f"{path}: the last line has no line end; if the logger stopped mid-write, that row may be "
+                      f"cut short (a value missing its last digits): check it, or delete it", SortieWarning,
+                      stacklevel=3)
+    return frame[wanted]
+
+
+def _ends_with_line_end(path: Path) -> bool:
+    with open(path, "rb") as stream:
+        stream.seek(-1, 2)
+        return stream.read(1) in (b"\n", b"\r")
 
 
 def _numeric(series: pd.Series, path: Path, row_offset: int) -> np.ndarray:
-    """A column as float64; a cell that is not a number fails naming it."""
+    """A column as float64 (an empty cell NaN); a cell that is not a finite number fails naming it."""
     if pd.api.types.is_bool_dtype(series) or pd.api.types.is_numeric_dtype(series):
-        return series.to_numpy(dtype=np.float64, na_value=np.nan)
-    converted = pd.to_numeric(series, errors="coerce")
-    bad = np.flatnonzero(converted.isna().to_numpy() & series.notna().to_numpy())
-    if len(bad):
-        row = int(bad[0])
+        values = series.to_numpy(dtype=np.float64, na_value=np.nan)
+    else:
+        converted = pd.to_numeric(series, errors="coerce")
+        bad = np.flatnonzero(converted.isna().to_numpy() & series.notna().to_numpy())
+        if len(bad):
+            row = int(bad[0])
+            raise SortieFileError(path, f"column '{series.name}' row {row + row_offset}: "
+                                        f"{series.iloc[row]!r} is not a number")
+        values = converted.to_numpy(dtype=np.float64, na_value=np.nan)
+    # An inf (a logger's overflow, or a number beyond float range) would pass every later check
+    # and poison the normalization statistics of whatever trains on the sortie.
+    infinite = np.flatnonzero(np.isinf(values))
+    if len(infinite):
+        row = int(infinite[0])
+        cell = series.iloc[row]
         raise SortieFileError(path, f"column '{series.name}' row {row + row_offset}: "
-                                    f"{series.iloc[row]!r} is not a number")
-    return converted.to_numpy(dtype=np.float64, na_value=np.nan)
+                                    f"{cell.item() if isinstance(cell, np.generic) else cell!r} is not a finite number",
+                              "leave a cell empty where the logger had no value")
+    return values
 
 
 def _row_offset(path: Path) -> int:
@@ -319,7 +406,7 @@ def time_seconds(series: pd.Series, unit: str, path: Path) -> tuple[np.ndarray, 
 
     Integers are differenced before the float conversion so epoch nanoseconds keep their
     precision. Raises SortieFileError for NaN, non-monotonic or duplicate timestamps, naming
-    the first offending row.
+    the first offending row, and for a clock a sortie file cannot hold (before 0, or past 2^63 ns).
     """
     column = series.name
     if pd.api.types.is_datetime64_any_dtype(series):
@@ -348,6 +435,11 @@ def time_seconds(series: pd.Series, unit: str, path: Path) -> tuple[np.ndarray, 
         raise SortieFileError(path, f"time column '{column}' is not strictly increasing: {_row_name(path, row)} "
                                     f"({raw[row]}) {what} ({raw[row - 1]})",
                               "sort the log and remove duplicate samples before importing")
+    first_ns, last_ns = float(raw[0]) * factor * 1e9, float(raw[-1]) * factor * 1e9
+    if not (0 <= first_ns and last_ns < 2.0 ** 63):  # the sortie file's clock: unsigned ns, stored as int64
+        raise SortieFileError(path, f"time column '{column}' runs from {raw[0]} to {raw[-1]} {unit}, outside the "
+                                    f"0 to 2^63 ns (292 years) that a sortie file's clock holds",
+                              "subtract an offset so that it starts at or after 0")
     time_s = (raw - raw[0]).astype(np.float64) * factor
     if np.issubdtype(raw.dtype, np.integer):
         start_ns = int(raw[0]) * int(round(factor * 1e9))
@@ -426,7 +518,8 @@ def resample(
     every channel covers, from the latest first sample, in steps of ``1 / rate_hz``. Grid points
     inside a channel's dropout (a step between its samples longer than its
     :func:`dropout_threshold`) are dropped, for every channel, so the dropout becomes a gap.
-    Raises ValueError for a channel with fewer than two samples or channels that never overlap.
+    Raises ValueError for a channel with fewer than two samples, values too large to
+    interpolate, or channels that never overlap.
     """
     samples = {}
     for name, v in values.items():
@@ -439,7 +532,11 @@ def resample(
     stop = min(t_c[-1] for t_c, _ in samples.values())
     if stop <= start:
         raise ValueError("the channels never overlap in time (one ends before another begins)")
-    n = int(math.floor((stop - start) * rate_hz + 1e-9)) + 1
+    points = (stop - start) * rate_hz
+    if not points < MAX_GRID_POINTS_PER_ROW * len(time_s):
+        raise ValueError(f"{rate_hz:g} Hz puts {points:.3g} grid points on the log's {len(time_s)} rows (at most "
+                         f"{MAX_GRID_POINTS_PER_ROW} per row); pick a rate near the channels' own")
+    n = int(math.floor(points + 1e-9)) + 1
     grid = start + np.arange(n) / rate_hz
     # Timestamps that should coincide with a grid point can miss it by float rounding; within
     # this tolerance they count as on it (matters for the hold: else it takes the sample before).
@@ -457,12 +554,15 @@ def resample(
         keep &= ~inside
         if hole.any():
             dropouts[name] = (int(hole.sum()), float(step[hole].max()))
-        if name in hold:
-            out[name] = v_c[k]
-        elif name in wraps:
-            out[name] = wrap_deg(np.interp(grid, t_c, np.unwrap(v_c, period=360.0)))
-        else:
-            out[name] = np.interp(grid, t_c, v_c)
+        with np.errstate(over="ignore", invalid="ignore"):
+            if name in hold:
+                out[name] = v_c[k]
+            elif name in wraps:
+                out[name] = wrap_deg(np.interp(grid, t_c, np.unwrap(v_c, period=360.0)))
+            else:
+                out[name] = np.interp(grid, t_c, v_c)
+        if not np.isfinite(out[name]).all():  # a slope between values near the float limit overflows
+            raise ValueError(f"channel '{name}' holds values up to {np.abs(v_c).max():.3g}, too large to interpolate")
     kept = np.flatnonzero(keep)
     if len(kept) == 0:
         raise ValueError("every grid point falls inside some channel's dropout")
@@ -588,7 +688,12 @@ def import_log(
     values = {}
     for name in names:
         m = mapping.channels[name]
-        v = raw[name] * (factors[name] * m.scale) + m.offset
+        with np.errstate(over="ignore"):
+            v = raw[name] * (factors[name] * m.scale) + m.offset
+        overflow = np.flatnonzero(np.isinf(v) & np.isfinite(raw[name]))
+        if len(overflow):
+            raise SortieFileError(log_path, f"channel '{name}': {float(raw[name][overflow[0]])!r} {m.unit} in column "
+                                            f"'{m.column}' overflows its conversion to {lookup.spec(name).unit}")
         values[name] = wrap_deg(v) if lookup.spec(name).wraps else v  # NaN stays NaN
 
     metadata: dict[str, Any] = {}

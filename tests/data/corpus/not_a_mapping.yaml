@@ -1,0 +1,39 @@
+- airspeed_mps:
+    column: src_airspeed_mps
+    unit: kt
+  alpha_deg:
+    column: src_alpha_deg
+    unit: deg
+  altitude_m:
+    column: src_altitude_m
+    unit: ft
+  ax_mps2:
+    column: src_ax_mps2
+    unit: m/s^2
+  ay_mps2:
+    column: src_ay_mps2
+    unit: m/s^2
+  az_mps2:
+    column: src_az_mps2
+    unit: g
+  beta_deg:
+    column: src_beta_deg
+    unit: deg
+  p_dps:
+    column: src_p_dps
+    unit: rad/s
+  phi_deg:
+    column: src_phi_deg
+    unit: rad
+  psi_deg:
+    column: src_psi_deg
+    unit: deg
+  q_dps:
+    column: src_q_dps
+    unit: deg/s
+  r_dps:
+    column: src_r_dps
+    unit: deg/s
+  theta_deg:
+    column: src_theta_deg
+    unit: deg
