@@ -1,6 +1,7 @@
-"""A full disk while writing a sortie file, an import or an evaluation: a clear error naming the
-file, nothing half-written under its name, the previous file intact (issue 16 item 6). The
-disk fills at the fsync that every atomic write ends with, as ENOSPC from the kernel."""
+"""A full disk while writing a sortie file, an import, an evaluation's set of files or a
+checkpoint: a clear error naming the file, nothing half-written under its name, the previous
+files intact (issue 16 item 6). The disk fills at the fsync that every atomic write ends with,
+as ENOSPC from the kernel. (A training run's checkpoints on a full disk: tests/training/test_run.py.)"""
 from __future__ import annotations
 
 import errno
@@ -9,18 +10,29 @@ import os
 import pandas as pd
 import pytest
 
-from flexid.atomic import write_atomic
+import torch
+
+from flexid.atomic import FileSet, write_atomic
+from flexid.cli import exit_on_flexid_error
 from flexid.cli.data import main as flexid_data
+from flexid.training.checkpoint_io import AtomicCheckpointIO
 from flexid.data.sortie import Sortie
 from flexid.data.sortie_file import read_sortie, write_sortie
 
 
 @pytest.fixture
 def full_disk(monkeypatch):
-    def fsync(fd):
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    """``fill(after=n)``: from the (n+1)-th fsync on, the disk is full."""
+    real = os.fsync
 
-    def fill():
+    def fill(after: int = 0):
+        calls = []
+
+        def fsync(fd):
+            calls.append(fd)
+            if len(calls) > after:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            real(fd)
         monkeypatch.setattr(os, "fsync", fsync)
     return fill
 
@@ -60,3 +72,48 @@ def test_an_import_onto_a_full_disk_is_one_line_and_exit_2(tmp_path, full_disk, 
     error = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and error[-1].startswith("flexid-data: error: [Errno 28] No space left on device while writing")
     assert str(out) in error[-1] and out.read_bytes() == before
+
+
+def test_an_evaluation_set_that_fills_the_disk_midway_leaves_the_previous_set_whole(tmp_path, full_disk):
+    names = ["metrics.csv", "metrics.json", "report.md", "figures/a.png"]
+    with FileSet(tmp_path) as files:
+        for name in names:
+            files.write(name, f"previous {name}".encode())
+    full_disk(after=2)  # the third file of the next set finds the disk full
+    with pytest.raises(OSError, match=f"No space left on device while writing \\(nothing replaced\\): "
+                                      f"'{tmp_path / 'report.md'}'"):
+        with FileSet(tmp_path) as files:
+            for name in names:
+                files.write(name, f"new {name}".encode())
+    assert {n: (tmp_path / n).read_text() for n in names} == {n: f"previous {n}" for n in names}  # none replaced
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["figures", "metrics.csv", "metrics.json", "report.md"]
+
+
+def test_a_checkpoint_onto_a_full_disk_names_it_and_keeps_the_previous_one(tmp_path, full_disk):
+    path = tmp_path / "checkpoints" / "last.ckpt"
+    AtomicCheckpointIO().save_checkpoint({"epoch": 1, "weight": torch.ones(3)}, path)
+    full_disk()
+    with pytest.raises(OSError, match=f"No space left on device while writing \\(nothing replaced\\): '{path}'"):
+        AtomicCheckpointIO().save_checkpoint({"epoch": 2, "weight": torch.zeros(3)}, path)
+    kept = torch.load(path, weights_only=True)
+    assert kept["epoch"] == 1 and torch.equal(kept["weight"], torch.ones(3))
+    assert [p.name for p in path.parent.iterdir()] == ["last.ckpt"]
+
+
+def test_a_full_disk_is_one_line_and_exit_2_from_every_command(tmp_path, capsys):
+    @exit_on_flexid_error("flexid-x")
+    def command():
+        write_atomic(tmp_path / "out.csv", lambda f: (_ for _ in ()).throw(OSError(errno.ENOSPC, "No space left")))
+
+    with pytest.raises(SystemExit) as exit_info:
+        command()
+    error = capsys.readouterr().err.strip().splitlines()
+    assert exit_info.value.code == 2 and len(error) == 1
+    assert error[0].startswith("flexid-x: error: [Errno 28] No space left while writing") and "out.csv" in error[0]
+
+    @exit_on_flexid_error("flexid-x")
+    def broken():  # any other OSError is not the user's disk: it keeps its traceback
+        raise OSError(errno.EIO, "Input/output error")
+
+    with pytest.raises(OSError, match="Input/output"):
+        broken()

@@ -13,7 +13,7 @@ model_checkpoint:
 # unmonitored callback: Lightning defers a monitored callback's mid-epoch saves until its metric
 # exists, so a run killed in epoch 0 would lose all. Its one "top-k" file is last.ckpt itself:
 # Lightning writes save_last's copy only after a top-k save, and save_top_k: 0 makes none.
-# Each save is Lightning's atomic one (a temp file, then a rename); one small file per epoch.
+# Each save is flexid's atomic one (training/checkpoint_io.py: a temp file, fsync, rename).
 resume_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${hydra:runtime.output_dir}/checkpoints
@@ -23,6 +23,20 @@ resume_checkpoint:
   save_last: false
   enable_version_counter: false   # overwrite last.ckpt, never write last-v1.ckpt beside it
   every_n_train_steps: ${callbacks.model_checkpoint.every_n_train_steps}
+# ...and inside an epoch every 10 minutes of training (epochs of hours of flight, an LSTM's
+# sequences, a slow machine), so a kill loses at most that; on epochs shorter than that it never
+# fires. Lightning reads the clock at every batch's end. The same file, last.ckpt.
+timed_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${hydra:runtime.output_dir}/checkpoints
+  filename: last
+  monitor: null
+  save_top_k: 1
+  save_last: false
+  enable_version_counter: false
+  train_time_interval:
+    _target_: datetime.timedelta
+    minutes: 10
 early_stopping:
   _target_: lightning.pytorch.callbacks.EarlyStopping
   monitor: ${optimized_metric}

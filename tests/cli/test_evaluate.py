@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from flexid.cli.evaluate import main
+from flexid.training.run import FLEXID_VERSION
 from tests.helpers.campaign import train_tiny_run, write_tiny_campaign
 from tests.helpers.cli import one_line_error
 
@@ -67,6 +68,11 @@ def bad_files(checkpoint: Path, folder: Path) -> dict[str, tuple[Path, str]]:
     def drop_model_config(contents):
         del contents["hyper_parameters"]["run_info"]["config"]["model"]
 
+    def from_a_newer_flexid(contents):  # a model this flexid does not know, from a later release
+        info = contents["hyper_parameters"]["run_info"]
+        info["config"]["model"]["_target_"] = "flexid.models.future.Transformer"
+        info["flexid_version"] = "99.1.0"
+
     (folder / "empty_run").mkdir()
     (folder / "run_without_checkpoints" / "checkpoints").mkdir(parents=True)
     return {
@@ -91,6 +97,9 @@ def bad_files(checkpoint: Path, folder: Path) -> dict[str, tuple[Path, str]]:
                                       "its weights do not fit the network its config builds (size mismatch for model."),
         "a config without its model": (edited(checkpoint, folder / "no_model.ckpt", drop_model_config),
                                        "its run config does not rebuild a network"),
+        "a checkpoint from a newer flexid": (
+            edited(checkpoint, folder / "newer.ckpt", from_a_newer_flexid),
+            f"it was written by flexid 99.1.0, newer than this flexid {FLEXID_VERSION}: upgrade flexid to read it"),
         "a run folder without checkpoints": (folder / "run_without_checkpoints", "no checkpoint in"),
         "an empty folder": (folder / "empty_run", "no checkpoint in"),
     }
@@ -103,8 +112,8 @@ def write_tensor(path: Path) -> Path:
 
 CASES = ["random bytes", "a text file", "an empty file", "a truncated checkpoint",
          "a pickled object weights_only refuses", "a plain tensor", "no run_info", "a run_info key missing",
-         "no normalization", "a weight of another shape", "a config without its model", "a run folder without checkpoints",
-         "an empty folder"]
+         "no normalization", "a weight of another shape", "a config without its model", "a checkpoint from a newer flexid",
+         "a run folder without checkpoints", "an empty folder"]
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -127,3 +136,8 @@ def test_the_command_line_reports_a_truncated_checkpoint_without_a_traceback(che
         f"flexid-evaluate: error: {cut}: not a PyTorch checkpoint, or truncated (RuntimeError: PytorchStreamReader "
         f"failed reading zip archive: failed finding central directory); expected a checkpoint written by flexid-train "
         f"(its checkpoints/best-*.ckpt or last.ckpt)"]
+
+
+def test_a_checkpoint_records_the_flexid_that_wrote_it(checkpoint):
+    info = torch.load(checkpoint, map_location="cpu", weights_only=True)["hyper_parameters"]["run_info"]
+    assert info["flexid_version"] == FLEXID_VERSION

@@ -601,12 +601,14 @@ def in_epoch(checkpoint) -> int:
     return checkpoint["loops"]["fit_loop"]["epoch_loop.batch_progress"]["current"]["ready"]
 
 
-def test_a_run_killed_mid_epoch_resumes_from_its_step_checkpoint(campaign, tmp_path):
-    """callbacks.model_checkpoint.every_n_train_steps (long epochs, pre-emptible machines): last.ckpt
-    every N steps, so a run killed mid-epoch loses at most N steps."""
+@pytest.mark.parametrize("every", ["callbacks.model_checkpoint.every_n_train_steps=2",
+                                   "callbacks.timed_checkpoint.train_time_interval.minutes=0.001"])
+def test_a_run_killed_mid_epoch_resumes_from_its_step_checkpoint(campaign, tmp_path, every):
+    """Long epochs, pre-emptible machines: last.ckpt every N steps
+    (callbacks.model_checkpoint.every_n_train_steps) or, by default, every 10 minutes of training
+    (callbacks.timed_checkpoint, here every 60 ms), so a run killed mid-epoch loses at most that."""
     run_dir, record = tmp_path / "run", tmp_path / "record"
-    args = [*data_args(campaign), f"hydra.run.dir={run_dir}", "data.batch_size=16", "trainer.max_epochs=2",
-            "callbacks.model_checkpoint.every_n_train_steps=2",
+    args = [*data_args(campaign), f"hydra.run.dir={run_dir}", "data.batch_size=16", "trainer.max_epochs=2", every,
             "+callbacks.record._target_=tests.helpers.recording.RecordTraining", f"+callbacks.record.out_dir={record}"]
     last = run_dir / "checkpoints" / "last.ckpt"
     run = flexid_train(tmp_path, *args, wait=False)
@@ -637,6 +639,30 @@ def test_a_run_killed_mid_epoch_resumes_from_its_step_checkpoint(campaign, tmp_p
     assert seen_by_resumed["start_epoch"] == saved["epoch"]
     assert seen_by_resumed["end_global_step"] == 2 * steps_per_epoch  # no batch trained twice or skipped
     assert seen_by_resumed["batches"] == 2 * steps_per_epoch - saved["global_step"]
+
+
+def test_a_disk_that_fills_during_training_names_the_checkpoint_and_keeps_the_last_one(campaign, tmp_path,
+                                                                                        monkeypatch):
+    """Checkpoints go through flexid's atomic write (a temp file, fsync, rename): the disk fills
+    once the first epoch's last.ckpt is on it, the next save fails naming its file, and the
+    first epoch's checkpoint stays whole, so ``ckpt_path=last`` can resume once there is room."""
+    import errno
+
+    run_dir = tmp_path / "run"
+    last = run_dir / "checkpoints" / "last.ckpt"
+    real = os.fsync
+
+    def fsync(fd):
+        if last.exists():
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real(fd)
+    monkeypatch.setattr(os, "fsync", fsync)
+    with pytest.raises(OSError, match=r"No space left on device while writing \(nothing replaced\): '.*\.ckpt'"):
+        train_in_process(run_dir, campaign, "model=ffnn", "trainer.max_epochs=3")
+    monkeypatch.setattr(os, "fsync", real)
+    saved = torch.load(last, map_location="cpu", weights_only=True)
+    assert saved["epoch"] == 0 and load_checkpoint(last) is not None
+    assert not [p for p in last.parent.iterdir() if p.name.endswith(".tmp")]  # no half checkpoint left
 
 
 # ---- one writer per run folder -------------------------------------------------------------------

@@ -9,7 +9,8 @@ over the leading dimensions.
 """
 from __future__ import annotations
 
-from typing import Iterable, Sequence
+import itertools
+from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -49,10 +50,14 @@ def _moments(chunks: Iterable[np.ndarray], width: int) -> tuple[np.ndarray, np.n
     return mean, np.sqrt(m2 / count), count
 
 
-def _as_chunks(data) -> list[np.ndarray]:
-    if isinstance(data, (np.ndarray, torch.Tensor)):
-        return [np.asarray(data)]
-    return list(data)
+def _as_chunks(data) -> tuple[int, Iterator[np.ndarray]]:
+    """The columns of the first chunk, and every chunk as an iterator: a generator of chunks is
+    consumed once, chunk by chunk, so a memory-mapped campaign's never all sit in memory."""
+    chunks = iter([np.asarray(data)] if isinstance(data, (np.ndarray, torch.Tensor)) else data)
+    first = next(chunks, None)
+    if first is None:
+        raise ValueError("cannot fit a normalizer on zero rows")
+    return np.asarray(first).shape[-1], itertools.chain([first], chunks)
 
 
 class Normalizer(nn.Module):
@@ -84,7 +89,8 @@ class Normalizer(nn.Module):
             target_names: Sequence[str] = (), target_mode: str = "absolute",
             target_source: Sequence[int] | None = None) -> "Normalizer":
         """Fit on training rows: ``features`` ``(rows, n_features)`` and ``targets``
-        ``(rows, n_targets)``, each an array or a sequence of arrays (e.g. one per segment).
+        ``(rows, n_targets)``, each an array or a sequence or iterator of arrays (e.g. one per
+        segment; an iterator is read once, chunk by chunk).
 
         Circular columns (the sin and cos of a wrapping angle) keep mean 0 and std 1: they are
         left as they are, so the pair stays on the unit circle inside the network, where atan2
@@ -93,9 +99,7 @@ class Normalizer(nn.Module):
         gives cos ψ a mean near 1 and a tiny std) and stretch the circle into an off-centre
         ellipse.
         """
-        features, targets = _as_chunks(features), _as_chunks(targets)
-        n_features = np.asarray(features[0]).shape[-1]
-        n_targets = np.asarray(targets[0]).shape[-1]
+        (n_features, features), (n_targets, targets) = _as_chunks(features), _as_chunks(targets)
         norm = cls(n_features, n_targets, feature_names, target_names, target_mode)
         for prefix, chunks, width, circular in (("feature", features, n_features, feature_circular),
                                                 ("target", targets, n_targets, target_circular)):
@@ -128,6 +132,8 @@ class Normalizer(nn.Module):
                 "target_mode": self.target_mode}
 
     def set_extra_state(self, state: dict) -> None:
+        if not isinstance(state, dict):  # load_state_dict's callers report a TypeError as a bad checkpoint
+            raise TypeError(f"normalizer._extra_state must be a dict of names and target_mode, got {type(state).__name__}")
         self.feature_names = tuple(state.get("feature_names", ()))
         self.target_names = tuple(state.get("target_names", ()))
         self.target_mode = state.get("target_mode", "absolute")

@@ -10,8 +10,9 @@
 - ``figures/``: per sortie, predicted (red) against measured (blue) one-step and in free-run over
   the longest segment, and the error against free-run horizon.
 
-Every file is written to a temporary name and renamed, so an interrupted evaluation never leaves
-a half-written one.
+The files are one set (:class:`flexid.atomic.FileSet`): each is written whole under a hidden
+staging folder, then all are renamed into place, so an evaluation interrupted or stopped by a
+full disk leaves neither a half-written file nor a mixture of two evaluations' files.
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ from matplotlib.figure import Figure
 import numpy as np
 import pandas as pd
 
-from flexid.atomic import write_atomic
+from flexid.atomic import FileSet
 from flexid.data.channels import ChannelSet
 from flexid.evaluation.evaluate import Evaluation
 from flexid.evaluation.figures import PREDICTOR_LABELS as LABELS
@@ -182,33 +183,31 @@ def write_outputs(evaluation: Evaluation, out_dir: Path, channels: ChannelSet, d
                   tensorboard: bool = True) -> dict[str, Path]:
     """Writes the files listed in the module docstring; returns name -> path."""
     out_dir = Path(out_dir)
-    (out_dir / "figures").mkdir(parents=True, exist_ok=True)
     e = evaluation
-    paths = {"metrics.csv": out_dir / "metrics.csv", "metrics.json": out_dir / "metrics.json",
-             "horizon.csv": out_dir / "horizon.csv", "report.md": out_dir / "report.md"}
-    write_atomic(paths["metrics.csv"], lambda f: f.write(e.metrics.to_csv(index=False).encode()))
-    write_atomic(paths["horizon.csv"], lambda f: f.write(e.horizon.to_csv(index=False).encode()))
-    if len(e.by_maneuver):
-        paths["by_maneuver.csv"] = out_dir / "by_maneuver.csv"
-        write_atomic(paths["by_maneuver.csv"], lambda f: f.write(e.by_maneuver.to_csv(index=False).encode()))
-    document = {
-        "run": e.run, "run_dir": str(e.run_dir), "checkpoint": str(e.checkpoint), "model": e.model,
-        "window": e.window, "channel_set": channels.name, "outputs": list(e.outputs), "fs_hz": e.fs_hz,
-        "sorties": [{"id": s.id, "file": str(s.path), "duration_s": len(s.time_s) / e.fs_hz,
-                     "segments": [list(map(int, seg)) for seg in s.segments], "held_out": s.seen_in is None,
-                     "seen_in": s.seen_in} for s in e.sorties],
-        "notes": e.notes,
-        "metrics": json_records(e.metrics),
-    }
-    write_atomic(paths["metrics.json"], lambda f: f.write(json.dumps(document, indent=1).encode()))
-    markdown = report_markdown(e)
-    write_atomic(paths["report.md"], lambda f: f.write(markdown.encode()))
-    drawn = figures(e, channels) if draw else {}
-    for name, fig in drawn.items():
-        buffer = io.BytesIO()
-        fig.savefig(buffer, format="png", dpi=110)
-        paths[name] = out_dir / "figures" / f"{name}.png"
-        write_atomic(paths[name], lambda f, b=buffer: f.write(b.getvalue()))
+    paths = {}
+    # One set: a full disk or a kill midway leaves the previous evaluation's files all as they were.
+    with FileSet(out_dir) as files:
+        paths["metrics.csv"] = files.write("metrics.csv", e.metrics.to_csv(index=False).encode())
+        paths["horizon.csv"] = files.write("horizon.csv", e.horizon.to_csv(index=False).encode())
+        if len(e.by_maneuver):
+            paths["by_maneuver.csv"] = files.write("by_maneuver.csv", e.by_maneuver.to_csv(index=False).encode())
+        document = {
+            "run": e.run, "run_dir": str(e.run_dir), "checkpoint": str(e.checkpoint), "model": e.model,
+            "window": e.window, "channel_set": channels.name, "outputs": list(e.outputs), "fs_hz": e.fs_hz,
+            "sorties": [{"id": s.id, "file": str(s.path), "duration_s": len(s.time_s) / e.fs_hz,
+                         "segments": [list(map(int, seg)) for seg in s.segments], "held_out": s.seen_in is None,
+                         "seen_in": s.seen_in} for s in e.sorties],
+            "notes": e.notes,
+            "metrics": json_records(e.metrics),
+        }
+        paths["metrics.json"] = files.write("metrics.json", json.dumps(document, indent=1).encode())
+        markdown = report_markdown(e)
+        paths["report.md"] = files.write("report.md", markdown.encode())
+        drawn = figures(e, channels) if draw else {}
+        for name, fig in drawn.items():
+            buffer = io.BytesIO()
+            fig.savefig(buffer, format="png", dpi=110)
+            paths[name] = files.write(f"figures/{name}.png", buffer.getvalue())
     if tensorboard:
         write_tensorboard(e, drawn, markdown)
     return paths

@@ -32,7 +32,7 @@ from hydra.utils import instantiate
 from matplotlib.figure import Figure
 from omegaconf import DictConfig
 
-from flexid.atomic import write_atomic
+from flexid.atomic import FileSet
 from flexid.data.datamodule import SortieDataModule, read_manifest, sortie_path
 from flexid.data.sortie_file import read_sortie
 from flexid.errors import ConfigError
@@ -301,21 +301,19 @@ def report_markdown(metrics: pd.DataFrame, summary: dict, figures: list[str]) ->
 def write_outputs(run_dir: Path, metrics: pd.DataFrame, traces: list[SortieReplay], summary: dict,
                   trace_channels: list[str], tensorboard: bool = True) -> Path:
     """metrics.csv/json, report.md and figures under ``<run>/evaluation``; the same in TensorBoard."""
-    out = run_dir / "evaluation"
-    (out / "figures").mkdir(parents=True, exist_ok=True)
-    write_atomic(out / "metrics.csv", lambda f: f.write(metrics.to_csv(index=False).encode()))
     document = {"run": run_dir.resolve().name, **summary, "metrics": json_records(metrics)}
-    write_atomic(out / "metrics.json", lambda f: f.write(json.dumps(document, indent=1).encode()))
     figures = {"growth.png": growth_figure(traces, summary["learner"])}
     for trace in traces:
         if trace.selection is not None:
             figures[f"{trace.sortie_id}_selection.png"] = selection_figure(trace, summary["selection_groups"],
                                                                            trace_channels)
-    for name, fig in figures.items():
-        data = _png(fig)
-        write_atomic(out / "figures" / name, lambda f, data=data: f.write(data))
     report = report_markdown(metrics, summary, list(figures))
-    write_atomic(out / "report.md", lambda f: f.write(report.encode()))
+    with FileSet(run_dir / "evaluation") as files:  # one set, as flexid-evaluate's
+        files.write("metrics.csv", metrics.to_csv(index=False).encode())
+        files.write("metrics.json", json.dumps(document, indent=1).encode())
+        for name, fig in figures.items():
+            files.write(f"figures/{name}", _png(fig))
+        report_path = files.write("report.md", report.encode())
     if tensorboard:
         from torch.utils.tensorboard import SummaryWriter
 
@@ -333,4 +331,4 @@ def write_outputs(run_dir: Path, metrics: pd.DataFrame, traces: list[SortieRepla
                     writer.add_scalar(f"online/{trace.sortie_id}/hidden_units", int(trace.n_hidden[k]), global_step=k)
         finally:
             writer.close()
-    return out / "report.md"
+    return report_path

@@ -1,6 +1,7 @@
 """Build a run from its composed config and train it; rebuild a trained model from a checkpoint."""
 from __future__ import annotations
 
+import importlib.metadata
 import inspect
 import logging
 import re
@@ -26,6 +27,7 @@ from flexid.models.lstm import LSTMNet
 from flexid.models.narx import NARX
 from flexid.models.start_encoder import StartEncoder
 from flexid.models.subnet import SUBNET
+from flexid.training.checkpoint_io import AtomicCheckpointIO
 from flexid.training.figures import PredictionFigureCallback
 from flexid.training.levenberg_marquardt import too_large
 from flexid.training.module import IdentificationModule
@@ -226,6 +228,7 @@ def _train(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
         # Absolute: a run's config may name its data relative to wherever training started.
         "data_dir": str(Path(cfg.data.data_dir).resolve()),
         "splits": {s: datamodule.sortie_ids(s) for s in ("train", "validation")},
+        "flexid_version": FLEXID_VERSION,  # a checkpoint a newer flexid wrote says so when this one cannot read it
     }
     wrapping = [channels.spec(n).wraps for n in channels.outputs]
     module = build_module(cfg, datamodule.sizes(), datamodule.normalizer, channels.outputs, wrapping, run_info)
@@ -244,7 +247,7 @@ def _train(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
     best_metrics = BestValidationMetrics(cfg.optimized_metric)
     callbacks.append(best_metrics)
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values()]
-    trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers)
+    trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers, plugins=[AtomicCheckpointIO()])
     for logger in loggers:
         experiment = getattr(logger, "experiment", None)
         if trainer.is_global_zero and hasattr(experiment, "add_text"):
@@ -330,6 +333,19 @@ def _flat_hparams(cfg: DictConfig) -> dict[str, Any]:
 
 # What a checkpoint's run_info must hold for load_checkpoint to rebuild its network.
 RUN_INFO_KEYS = ("config", "feature_names", "target_names", "target_mode", "outputs", "sizes")
+FLEXID_VERSION = importlib.metadata.version("flexid")
+
+
+def _version_key(version: str) -> tuple[int, ...]:
+    return tuple(int(part) for part in re.findall(r"\d+", str(version))[:3])
+
+
+def _written_by_newer(info: dict) -> str:
+    """'' or why a checkpoint this flexid cannot rebuild may still be sound: a newer flexid wrote it."""
+    written = info.get("flexid_version")
+    if written is None or _version_key(written) <= _version_key(FLEXID_VERSION):
+        return ""
+    return f"; it was written by flexid {written}, newer than this flexid {FLEXID_VERSION}: upgrade flexid to read it"
 _EXPECTED_CHECKPOINT = "expected a checkpoint written by flexid-train (its checkpoints/best-*.ckpt or last.ckpt)"
 
 
@@ -371,25 +387,64 @@ def _read_checkpoint(path: Path) -> dict:
     return checkpoint
 
 
-def load_checkpoint(path) -> IdentificationModule:
+# What a checkpoint's config may name for build_module to instantiate: the safe loader keeps
+# pickles out, but Hydra's instantiate calls whatever ``_target_`` says, so a config naming
+# ``os.system`` would run it at load. Only the networks, losses and optimizers flexid trains with.
+# ``data`` is built again by the evaluation (the baselines' training windows) and flexid-derivatives.
+TRUSTED_TARGETS = ("flexid.models.", "torch.optim.", "flexid.training.rollout.SimulationLoss",
+                   "flexid.training.rollout.SequenceLoss", "flexid.training.levenberg_marquardt.LMSettings",
+                   "flexid.data.datamodule.SortieDataModule", "flexid.aero.coefficients.CoefficientDerivation")
+BUILT_SECTIONS = ("model", "optim", "loss", "data")
+
+
+def _untrusted_target(config: dict, trusted: tuple[str, ...]) -> str | None:
+    """'<key>: <target>' for the first ``_target_`` in the sections build_module instantiates that
+    ``trusted`` does not cover (a prefix ending in '.', or an exact name), else None."""
+    def walk(node, where):
+        if isinstance(node, dict):
+            target = node.get("_target_")
+            if target is not None and not (isinstance(target, str) and any(
+                    target == t or (t.endswith(".") and target.startswith(t)) for t in trusted)):
+                return f"{where}: {target!r}"
+            return next((found for k, v in node.items() if (found := walk(v, f"{where}.{k}"))), None)
+        if isinstance(node, list):
+            return next((found for i, v in enumerate(node) if (found := walk(v, f"{where}[{i}]"))), None)
+        return None
+    return next((found for key in BUILT_SECTIONS if (found := walk(config.get(key), key))), None)
+
+
+def load_checkpoint(path, trusted_targets: tuple[str, ...] = ()) -> IdentificationModule:
     """Rebuild a trained module from its checkpoint alone, through the safe loader
-    (``weights_only=True``: tensors and plain containers only, nothing is unpickled)."""
+    (``weights_only=True``: tensors and plain containers only, nothing is unpickled). Its config
+    may only name flexid's own networks, losses and torch's optimizers (:data:`TRUSTED_TARGETS`);
+    a model class of your own: ``trusted_targets=("mypackage.",)``."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"no checkpoint at {path}")
     checkpoint = _read_checkpoint(path)
     info = checkpoint["hyper_parameters"]["run_info"]
+    if not isinstance(info["config"], dict):
+        raise CheckpointError(path, f"its run config is a {type(info['config']).__name__}, not a mapping; "
+                                    f"{_EXPECTED_CHECKPOINT}")
     try:
         info["config"] = upgrade_run_config(info["config"])  # a run from before the layout by stage
+        untrusted = _untrusted_target(info["config"], TRUSTED_TARGETS + tuple(trusted_targets))
+        if untrusted:
+            raise CheckpointError(path, f"its config names {untrusted}, which flexid does not build from a "
+                                        f"checkpoint (it would run at load): only flexid's networks and losses and "
+                                        f"torch.optim's classes; a model of your own: load_checkpoint(path, "
+                                        f"trusted_targets=('yourpackage.',))")
         channels = ChannelSet.from_config(info["config"]["channels"])
         normalizer = Normalizer(len(info["feature_names"]), len(info["target_names"]), info["feature_names"],
                                 info["target_names"], info["target_mode"])
         wrapping = [channels.spec(n).wraps for n in info["outputs"]]
         module = build_module(info["config"], info["sizes"], normalizer, info["outputs"], wrapping, info)
+    except CheckpointError:
+        raise
     except Exception as err:  # a config edited or damaged by hand: whatever building it raises, name the file
         detail = (str(err).strip().splitlines() or ["no detail"])[0]
         raise CheckpointError(path, f"its run config does not rebuild a network ({type(err).__name__}: "
-                                    f"{detail})") from err
+                                    f"{detail}){_written_by_newer(info)}") from err
     state = checkpoint["state_dict"]
     wanted = module.state_dict().keys()
     missing, unexpected = [k for k in wanted if k not in state], [k for k in state if k not in wanted]
@@ -399,12 +454,12 @@ def load_checkpoint(path) -> IdentificationModule:
     if missing or unexpected:
         raise CheckpointError(path, f"its weights do not fit the network its config builds: missing {missing[:4]}"
                                     f"{' ...' if len(missing) > 4 else ''}, unexpected {unexpected[:4]}"
-                                    f"{' ...' if len(unexpected) > 4 else ''}")
+                                    f"{' ...' if len(unexpected) > 4 else ''}{_written_by_newer(info)}")
     try:
         module.load_state_dict(state)
     except (RuntimeError, TypeError) as err:  # a tensor of the wrong shape, or not a tensor
         lines = [line.strip() for line in str(err).splitlines() if line.strip()]
         raise CheckpointError(path, f"its weights do not fit the network its config builds "
-                                    f"({lines[-1] if lines else type(err).__name__})") from None
+                                    f"({lines[-1] if lines else type(err).__name__}){_written_by_newer(info)}") from None
     module.eval()
     return module
