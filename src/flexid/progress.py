@@ -88,4 +88,5 @@ def polled(done: Callable[[], int], *, desc: str, total: int, unit: str = "it",
         stop.set()
         thread.join()
         bar.update(done() - bar.n)
+        bar.refresh()  # the final count, drawn even within tqdm's 0.1 s of the last draw
         bar.close()

@@ -48,6 +48,17 @@ def test_persistence_has_exactly_zero_error_on_a_constant_signal(mode):
     assert np.array_equal(trajectories[1, :20], np.full((20, 2), 20.0)) and np.isnan(trajectories[1, 20:]).all()
 
 
+
+def test_a_free_run_of_no_steps_is_an_empty_trajectory_for_a_network_too():
+    """Held-out segments too short for a mode's horizon leave it no steps (a tiny campaign's 5 s);
+    the network's free-run must give the same empty array persistence gives, not fail."""
+    norm = dyadic_normalizer(2)
+    feedback = Feedback(norm, [0, 1], [False, False])
+    rows = norm.normalize_inputs(torch.full((50, 2), 20.0))
+    for predictor in (LinearARX(2, 3, 2), Persistence(norm, [0, 1])):
+        trajectories = free_run(predictor, rows, np.array([0, 10]), 0, 3, feedback)
+        assert isinstance(trajectories, np.ndarray) and trajectories.shape == (2, 0, 2)
+
 @pytest.mark.parametrize("mode", ["absolute", "increment"])
 def test_persistence_free_runs_without_a_rollout_as_the_rollout_would(mode):
     torch.manual_seed(3)

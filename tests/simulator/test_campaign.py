@@ -8,7 +8,8 @@ import yaml
 from flexid.config import compose
 from flexid.data.sortie import SortieWarning
 from flexid.errors import ConfigError
-from flexid.simulator.campaign import campaign_fingerprint, check_output_dir, generate_campaign, plan_campaign
+from flexid.simulator.campaign import (PENDING, campaign_fingerprint, check_output_dir, generate_campaign,
+                                      plan_campaign)
 from omegaconf import OmegaConf
 
 
@@ -58,6 +59,11 @@ def test_refuses_to_overwrite_a_different_campaign(tmp_path):
     (tmp_path / "stray.mcap").write_bytes(b"")
     with pytest.raises(ConfigError, match="no manifest"):
         check_output_dir(tmp_path, "mine", overwrite=False)
+    # sortie files and the marker of an interrupted generation: this campaign's may be redone, another's not
+    (tmp_path / PENDING).write_text(yaml.safe_dump({"fingerprint": "mine"}))
+    assert check_output_dir(tmp_path, "mine", overwrite=False) is False
+    with pytest.raises(ConfigError, match="interrupted generation of a different campaign"):
+        check_output_dir(tmp_path, "yours", overwrite=False)
 
 
 def test_small_campaign_round_trip(tmp_path, monkeypatch, capsys):
@@ -72,6 +78,7 @@ def test_small_campaign_round_trip(tmp_path, monkeypatch, capsys):
     monkeypatch.delenv("FLEXID_PROGRESS")
     on_disk = yaml.safe_load((tmp_path / "manifest.yaml").read_text())
     assert on_disk["fingerprint"] == manifest["fingerprint"] and on_disk["simulated"] is True
+    assert not (tmp_path / PENDING).exists()  # the marker of a generation in progress goes with the manifest
     assert sorted(on_disk["split"]["train"] + on_disk["split"]["test"]) == ["eolo-sim-01", "eolo-sim-02"]
     with pytest.warns(SortieWarning, match="3 logging gap"):
         sortie = read_sortie(tmp_path / "eolo-sim-01.mcap")

@@ -561,6 +561,11 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     offsets = np.cumsum([0] + [len(s.time_s) for s in sorties])
     rows = torch.cat([s.rows for s in sorties])
     plans = [_plans(s, span, horizon, fs_hz, cfg) for s in sorties]
+    for mode in [m for m in plans[0] if m != "one_step" and not any(len(plan[m][0]) for plan in plans)]:
+        for plan in plans:
+            del plan[mode]
+        notes.append(f"{mode.replace('_', '-')} is not scored: no held-out segment is long enough for its steps "
+                     f"after a {span}-row window")
     if is_recurrent(module.model) and info["config"].get("loss") and str(cfg.lstm_state) == "auto":
         # Trained by simulation error, the LSTM ran with its state carried from its burn-in
         # window on (training.rollout.training_stepper): that is the model, and it is evaluated so.

@@ -340,9 +340,23 @@ def _write_yaml_atomic(path: Path, content: dict) -> None:
     write_atomic(path, lambda stream: stream.write(yaml.safe_dump(content, sort_keys=False).encode()))
 
 
+# Written before the first sortie file and removed once the manifest is in place: a folder with
+# sortie files, no manifest and this marker is a generation that was interrupted (Ctrl-C, a kill,
+# a full disk), and a rerun of the same campaign may replace it without overwrite=true.
+PENDING = ".flexid-simulate-pending.yaml"
+
+
+def _pending_fingerprint(out_dir: Path) -> str | None:
+    try:
+        return (yaml.safe_load((out_dir / PENDING).read_text()) or {}).get("fingerprint")
+    except (OSError, yaml.YAMLError, AttributeError):
+        return None
+
+
 def check_output_dir(out_dir: Path, fingerprint: str, overwrite: bool) -> bool:
     """True if ``out_dir`` already holds this exact campaign, complete. Raises ConfigError if it
-    holds something else and ``overwrite`` is false."""
+    holds something else and ``overwrite`` is false; an interrupted generation of this same
+    campaign is not something else."""
     manifest_path = out_dir / "manifest.yaml"
     if manifest_path.exists():
         manifest = yaml.safe_load(manifest_path.read_text()) or {}
@@ -355,7 +369,15 @@ def check_output_dir(out_dir: Path, fingerprint: str, overwrite: bool) -> bool:
                 f"{fingerprint}); choose another out_dir or pass overwrite=true"
             )
     elif any(out_dir.glob("*.mcap")) and not overwrite:
-        raise ConfigError(f"{out_dir} holds sortie files but no manifest.yaml; choose another out_dir or pass overwrite=true")
+        pending = _pending_fingerprint(out_dir)
+        if pending == fingerprint:
+            log.info("%s holds an interrupted generation of this campaign; generating it again", out_dir)
+        elif pending is not None:
+            raise ConfigError(f"{out_dir} holds an interrupted generation of a different campaign (fingerprint "
+                              f"{pending}, this one is {fingerprint}); choose another out_dir or pass overwrite=true")
+        else:
+            raise ConfigError(f"{out_dir} holds sortie files but no manifest.yaml; choose another out_dir or pass "
+                              f"overwrite=true")
     return False
 
 
@@ -375,6 +397,7 @@ def generate_campaign(cfg: dict) -> dict:
     started = time.perf_counter()
     sorties = simulate_sorties(specs, settings)
     simulated_s = time.perf_counter() - started
+    _write_yaml_atomic(out_dir / PENDING, {"fingerprint": fingerprint})
     # A replaced campaign must not leave sorties of the old one behind.
     stale_manifest = out_dir / "manifest.yaml"
     if stale_manifest.exists():
@@ -413,6 +436,7 @@ def generate_campaign(cfg: dict) -> dict:
         "generation": {"simulate_s": round(simulated_s, 2), "total_s": round(total_s, 2)},
     }
     _write_yaml_atomic(out_dir / "manifest.yaml", manifest)
+    (out_dir / PENDING).unlink(missing_ok=True)
     log.info("wrote %d sorties (%.1f min of flight) to %s in %.1f s", len(entries),
              sum(e["duration_s"] for e in entries) / 60, out_dir, total_s)
     return manifest

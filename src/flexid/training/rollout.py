@@ -282,7 +282,7 @@ def rollout(stepper, feedback: Feedback, windows: torch.Tensor, measured_row: Ca
 
 
 def free_run(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, steps: np.ndarray | int,
-             window: int, feedback: Feedback) -> np.ndarray:
+             window: int, feedback: Feedback) -> torch.Tensor:
     """Free-run trajectories from measured windows at ``starts`` (call it under ``torch.no_grad``
     unless a loss back-propagates through it).
 
@@ -293,7 +293,7 @@ def free_run(predictor: nn.Module, rows: torch.Tensor, starts: np.ndarray, steps
     steps = np.array(np.broadcast_to(np.asarray(steps, dtype=np.int64), (len(starts),)))
     n_steps = int(steps.max()) if len(starts) else 0
     if n_steps == 0:
-        return np.full((len(starts), 0, len(feedback.wrapping)), np.nan)
+        return torch.full((len(starts), 0, len(feedback.wrapping)), float("nan"))
     # Rows landed on, one (trajectories,) index per step: finished trajectories read a clamped
     # row, and their further predictions are dropped.
     landed = torch.clamp(starts[None, :] + window + torch.arange(n_steps)[:, None], max=len(rows) - 1).unbind(0)
