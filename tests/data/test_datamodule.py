@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import os
 from types import SimpleNamespace
 
 import numpy as np
@@ -268,16 +269,27 @@ def test_memory_mapped_batches_are_identical(tmp_path, eolo):
         mapped = SortieDataModule(data_dir=folder, channels=eolo, memory_map=True, **kwargs)
         mapped.prepare_data()
         mapped.setup("fit")
-        cached = sorted(p.name for p in (folder / ".flexid-cache").rglob("*.npy"))
+        cached = sorted(p.name for p in (folder / ".flexid-cache").rglob("*.npy") if p.parent.name != "joined")
         assert "tr1.features.npy" in cached and len(cached) == 3 * len(LAYOUT)
+        joined = sorted(p.name for p in (folder / ".flexid-cache").rglob("joined/*.npy"))
+        assert len(joined) == 2 * 3 and {n.split("-")[0] for n in joined} == {"train", "validation", "test"}
         for split, loader in (("train", "train_dataloader"), ("test", "test_dataloader")):
             for (xa, ya), (xb, yb) in zip(getattr(in_memory, loader)(), getattr(mapped, loader)()):
                 assert torch.equal(xa, xb) and torch.equal(ya, yb), split
         assert in_memory.windows("train").equals(mapped.windows("train"))
-    # a second set-up reuses the cache instead of reading the sorties again
-    stamp = (folder / ".flexid-cache").rglob("tr1.features.npy").__next__().stat().st_mtime_ns
+    # a second set-up reuses the cache instead of reading the sorties again, the joined splits too
+    def stamps():
+        return {p: p.stat().st_mtime_ns for p in (folder / ".flexid-cache").rglob("*.npy")}
+    before = stamps()
     ready(folder, eolo, memory_map=True)
-    assert next((folder / ".flexid-cache").rglob("tr1.features.npy")).stat().st_mtime_ns == stamp
+    assert stamps() == before
+    # a training sortie rewritten: its split is joined again, the stale join removed
+    (folder / "tr1.mcap").write_bytes((folder / "tr1.mcap").read_bytes())
+    os.utime(folder / "tr1.mcap", ns=(1, 1))
+    rebuilt = ready(folder, eolo, memory_map=True)
+    train_joins = sorted((folder / ".flexid-cache").rglob("joined/train-*.features.npy"))
+    assert len(train_joins) == 1 and train_joins[0] not in before
+    assert torch.equal(rebuilt.gather("train", np.arange(50))[0], ready(folder, eolo).gather("train", np.arange(50))[0])
 
 
 def test_increment_targets_round_trip_to_the_absolute_next_state(campaign, eolo):
@@ -499,3 +511,58 @@ def test_segment_runs_hold_every_window_at_stride_one_with_its_target(campaign, 
     assert len(from_runs) == len(x)
     assert torch.equal(torch.stack([w for w, _ in from_runs]), x)
     torch.testing.assert_close(torch.stack([t for _, t in from_runs]), y)
+
+
+def test_the_normalizer_is_fitted_on_one_training_target_chunk_at_a_time(tmp_path, eolo, monkeypatch):
+    """Memory-mapped, the targets the normalizer is fitted on are computed segment by segment and
+    dropped once counted: held all at once they would take as much memory as the training
+    targets, on a campaign too large for it (benchmarks/big_campaign.py)."""
+    import weakref
+
+    from flexid.data import datamodule
+
+    computed, most_alive = [], 0
+
+    def counting_targets_of(*args):
+        nonlocal most_alive
+        most_alive = max(most_alive, sum(chunk() is not None for chunk in computed))
+        chunk = real_targets_of(*args)
+        computed.append(weakref.ref(chunk))
+        return chunk
+
+    real_targets_of = datamodule._targets_of
+    monkeypatch.setattr(datamodule, "_targets_of", counting_targets_of)
+    dm = SortieDataModule(data_dir=make_campaign(tmp_path / "c", eolo), channels=eolo, memory_map=True,
+                          target_mode="increment")
+    dm.setup("fit")  # memory-mapped, only the normalizer's fit computes targets at set-up
+    assert len(computed) == 5  # tr1's three segments, tr2's two
+    assert most_alive <= 1
+
+
+def test_the_heading_spread_is_summed_segment_by_segment(tmp_path, eolo, monkeypatch):
+    """Memory-mapped, the heading's training spread (output_std) is taken segment by segment:
+    all the training rows' angles at once would take a float64 column as long as the training
+    split, and several temporaries of it."""
+    import tracemalloc
+
+    layout = {f"tr{i}": dict(n=10_000, seed=i) for i in range(16)}
+    layout |= {"va1": dict(n=300, seed=20), "te1": dict(n=300, seed=21)}
+    split = {"train": [f"tr{i}" for i in range(16)], "validation": ["va1"], "test": ["te1"]}
+    peaks = []
+
+    def traced_fit_output_std(self, train):
+        tracemalloc.start()
+        try:
+            return real_fit_output_std(self, train)
+        finally:
+            peaks.append(tracemalloc.get_traced_memory()[1])
+            tracemalloc.stop()
+
+    real_fit_output_std = SortieDataModule._fit_output_std
+    monkeypatch.setattr(SortieDataModule, "_fit_output_std", traced_fit_output_std)
+    dm = SortieDataModule(data_dir=make_campaign(tmp_path / "c", eolo, layout=layout, split=split), channels=eolo,
+                          memory_map=True)
+    dm.setup("fit")
+    one_float64_column = 16 * 10_000 * 8
+    assert 0 < dm.output_std()["psi_deg"] < 180
+    assert peaks and peaks[0] < one_float64_column / 2

@@ -28,10 +28,11 @@ that shards by the trainer's rank itself, so Lightning leaves it in place (it on
 sampler where the loader's is not a ``DistributedSampler``) and calls its ``set_epoch``.
 
 With ``memory_map=True`` each sortie's feature and target arrays are cached as ``.npy`` files
-(``<data_dir>/.flexid-cache/`` unless ``cache_dir`` says otherwise) and opened with
-``np.load(mmap_mode="r")``, for campaigns larger than memory. The gather then runs per sortie on
-the maps and normalises the batch on the fly; the batches are bit-identical to the in-memory
-ones.
+(``<data_dir>/.flexid-cache/`` unless ``cache_dir`` says otherwise), and each split's sorties are
+joined, one after another, into one more pair of them, opened with ``np.load(mmap_mode="r")``:
+for campaigns larger than memory. A batch is then one gather from the split's maps, normalised
+on the fly (a gather per sortie took twice as long once a batch touched dozens of sorties); the
+batches are bit-identical to the in-memory ones.
 """
 from __future__ import annotations
 
@@ -66,6 +67,7 @@ from flexid.errors import ConfigError
 SPLITS = ("train", "validation", "test")
 MANIFEST = "manifest.yaml"
 CACHE_FOLDER = ".flexid-cache"
+JOINED_FOLDER = "joined"  # a split's sorties joined: joined/<split>-<key>.{features,targets}.npy and .json
 
 log = logging.getLogger(__name__)
 
@@ -161,27 +163,23 @@ class _ConcatenatedRows:
 
 
 class _MappedRows:
-    """A split left on disk: per-sortie memory maps, gathered per sortie, normalised per batch."""
+    """A split left on disk: its sorties' rows joined in one memory map (:meth:`SortieDataModule._join`),
+    gathered and normalised per batch."""
 
-    def __init__(self, sorties: Sequence[_SortieArrays], offsets: np.ndarray, normalizer: Normalizer, window: int,
+    def __init__(self, features: np.ndarray, targets: np.ndarray, normalizer: Normalizer, window: int,
                  horizon: int, source: np.ndarray | None, rows: int):
-        self.sorties, self.offsets, self.normalizer = list(sorties), offsets, normalizer
+        self.features, self.targets, self.normalizer = features, targets, normalizer
         self.window, self.horizon, self.source = window, horizon, source
         self.offsets_window = np.arange(rows)
 
     def gather(self, starts: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        first = self.sorties[0]
-        x = np.empty((len(starts), len(self.offsets_window), first.features.shape[1]), dtype=np.float32)
-        y = np.empty((len(starts), first.targets.shape[1]), dtype=np.float32)
-        owner = np.searchsorted(self.offsets, starts, side="right") - 1
-        for k in np.unique(owner):  # a loop over sorties, not samples
-            pick = owner == k
-            local = starts[pick] - self.offsets[k]
-            sortie = self.sorties[k]
-            x[pick] = sortie.features[local[:, None] + self.offsets_window]
-            y[pick] = _targets_of(sortie.targets, sortie.features, self.source, local + self.window - 1, self.horizon)
+        # Windows never cross a sortie's end, so the joined rows serve them as the sortie's own would.
+        x = self.features[starts[:, None] + self.offsets_window]
+        y = _targets_of(self.targets, self.features, self.source, starts + self.window - 1, self.horizon)
         norm = self.normalizer
-        x, y = _standardise(x, norm.feature_mean, norm.feature_std), _standardise(y, norm.target_mean, norm.target_std)
+        # np.asarray: a memmap's gather is a fresh array of the memmap class; torch wants a plain one
+        x = _standardise(np.asarray(x, dtype=np.float32), norm.feature_mean, norm.feature_std)
+        y = _standardise(np.asarray(y, dtype=np.float32), norm.target_mean, norm.target_std)
         return torch.from_numpy(x), torch.from_numpy(y)
 
 
@@ -524,6 +522,39 @@ class SortieDataModule(L.LightningDataModule):
         return _SortieArrays(sortie_id, path, float(info["fs_hz"]), np.asarray(open_map("time_s")),
                              open_map("features"), open_map("targets"), [tuple(s) for s in info["segments"]])
 
+    def _join(self, split: str, sorties: list[_SortieArrays]) -> tuple[np.ndarray, np.ndarray]:
+        """The split's sorties' feature and target rows one after another, as two memory maps
+        (built first if missing or stale); each sortie's arrays become views of them, so the
+        per-sortie maps are let go and a page of the data is resident once, not twice. Written
+        with plain writes, not a writable map, so building it keeps nothing resident either."""
+        folder = self._cache_folder()
+        sources = [[s.id, str(Path(s.path).resolve()), Path(s.path).stat().st_size, Path(s.path).stat().st_mtime_ns]
+                   for s in sorties]
+        key = hashlib.sha1(json.dumps(sources).encode()).hexdigest()[:12]
+        stem = folder / JOINED_FOLDER / f"{split}-{key}"
+        info_path = Path(f"{stem}.json")
+        if not info_path.is_file():
+            for old in (folder / JOINED_FOLDER).glob(f"{split}-*"):  # an earlier campaign's or split's: stale
+                old.unlink(missing_ok=True)
+            for name in ("features", "targets"):
+                parts = [getattr(s, name) for s in sorties]
+                header = {"descr": np.lib.format.dtype_to_descr(parts[0].dtype), "fortran_order": False,
+                          "shape": (sum(len(a) for a in parts), parts[0].shape[1])}
+
+                def write(stream, parts=parts, header=header):
+                    np.lib.format.write_array_header_2_0(stream, header)
+                    for array in parts:  # one sortie at a time
+                        stream.write(np.ascontiguousarray(array).data)
+                write_atomic(Path(f"{stem}.{name}.npy"), write)
+            write_atomic(info_path, lambda f: f.write(json.dumps({"sorties": sources}).encode()))  # last: complete
+        features, targets = (np.load(f"{stem}.{name}.npy", mmap_mode="r") for name in ("features", "targets"))
+        row = 0
+        for s in sorties:
+            n = len(s.time_s)
+            s.features, s.targets = features[row:row + n], targets[row:row + n]
+            row += n
+        return features, targets
+
     # ---- Lightning hooks -----------------------------------------------------------------------
 
     @override
@@ -548,6 +579,7 @@ class SortieDataModule(L.LightningDataModule):
             raise ConfigError(f"sorties disagree on the sample rate ({listed}); a campaign must share one rate "
                               f"(resample with flexid-data import)")
         self._fs_hz = next(iter(rates.values()))
+        joined = {split: self._join(split, arrays[split]) for split in SPLITS if self.memory_map and arrays[split]}
         splits = {split: self._index(split, arrays[split]) for split in SPLITS}
         if self._normalizer is None:
             self._normalizer = self._fit(splits["train"])
@@ -566,7 +598,7 @@ class SortieDataModule(L.LightningDataModule):
         for split in splits.values():
             rows = self.window + (self.rollout_rows if split.name == "train" else 0)
             if self.memory_map:
-                split.rows = _MappedRows(split.sorties, split.offsets, self._data_normalizer, self.window, self.horizon,
+                split.rows = _MappedRows(*joined[split.name], self._data_normalizer, self.window, self.horizon,
                                          source, rows)
             else:
                 split.rows = _ConcatenatedRows(split.sorties, self._data_normalizer, self.window, self.horizon, source,
@@ -620,21 +652,22 @@ class SortieDataModule(L.LightningDataModule):
         training windows ask for (at stride 1), chunk by chunk so memory maps stay on disk."""
         increment = self.target_mode == "increment"
         source = self._increment_source()
-        feature_chunks, target_chunks = [], []
-        for s in train.sorties:
-            for a, b in s.segments:
-                feature_chunks.append(s.features[a:b])
-                first_end, stop_end = a + self.window - 1, b - self.horizon
-                if stop_end > first_end:
-                    target_chunks.append(_targets_of(s.targets, s.features, source, slice(first_end, stop_end),
-                                                     self.horizon))
+        feature_chunks = [s.features[a:b] for s in train.sorties for a, b in s.segments]  # views
+
+        def target_chunks():  # computed one at a time: together they are as large as the targets
+            for s in train.sorties:
+                for a, b in s.segments:
+                    first_end, stop_end = a + self.window - 1, b - self.horizon
+                    if stop_end > first_end:
+                        yield _targets_of(s.targets, s.features, source, slice(first_end, stop_end), self.horizon)
+
         def circular(names):  # one flag per network column: a wrapping channel gives (sin, cos)
             return [flag for n in names for flag in ((True, True) if self.channels.spec(n).wraps else (False,))]
 
         # Increments of sin/cos are not on the unit circle; they are standardised like the rest.
         target_circular = None if increment else circular(self.channels.outputs)
         return Normalizer.fit(
-            feature_chunks, target_chunks, feature_circular=circular(self.channels.inputs),
+            feature_chunks, target_chunks(), feature_circular=circular(self.channels.inputs),
             target_circular=target_circular, feature_names=self.feature_names, target_names=self.target_names,
             target_mode=self.target_mode, target_source=self.target_feature_index if increment else None)
 
@@ -695,11 +728,18 @@ class SortieDataModule(L.LightningDataModule):
         std, k = {}, 0
         for name in self.channels.outputs:
             if self.channels.spec(name).wraps:
-                angles = np.concatenate([np.arctan2(s.targets[a:b, k], s.targets[a:b, k + 1])
-                                         for s in train.sorties for a, b in s.segments]).astype(np.float64)
-                centre = np.arctan2(np.sin(angles).mean(), np.cos(angles).mean())
-                deviation = wrap_deg(np.rad2deg(angles - centre))
-                std[name] = float(np.sqrt(np.mean(deviation ** 2)))
+                # Two passes, segment by segment: all the training rows' angles at once would be
+                # as large as a target column in float64, and several temporaries of it.
+                def angles(k=k):
+                    for s in train.sorties:
+                        for a, b in s.segments:
+                            yield np.arctan2(s.targets[a:b, k], s.targets[a:b, k + 1]).astype(np.float64)
+
+                rows = sum(b - a for s in train.sorties for a, b in s.segments)
+                sin_sum, cos_sum = np.sum([(np.sin(c).sum(), np.cos(c).sum()) for c in angles()], axis=0)
+                centre = np.arctan2(sin_sum / rows, cos_sum / rows)
+                square_sum = sum(float(np.sum(wrap_deg(np.rad2deg(c - centre)) ** 2)) for c in angles())
+                std[name] = float(np.sqrt(square_sum / rows))
                 k += 2
                 continue
             if name in names:
