@@ -3,6 +3,7 @@ in a fresh kernel (nbclient) on a tiny random-walk campaign and an FFNN trained 
 steps, with the notebook's environment variables pointing there."""
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import nbformat
@@ -10,17 +11,27 @@ import pytest
 from ipykernel.kernelspec import write_kernel_spec
 from nbclient import NotebookClient
 
-from tests.helpers.campaign import train_tiny_run, write_tiny_campaign
+from tests.helpers.campaign import FS_HZ, TINY_LAYOUT, train_tiny_run, write_tiny_campaign
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning")
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 
+# Known spectral lines in te1's right-tip accelerometers, for explore_sortie's peak finder: one
+# frequency per channel, neither a multiple of the other, so a swapped channel, a wrong sample
+# rate or a peak taken from the wrong spectrum each moves the printed peak. An amplitude of 30
+# m/s² gives a Welch peak of ~A²N/(3 fs) ≈ 700 (m/s²)²/Hz for the N = 247-row segment, four decades
+# above the unit-step random walk's ≈ 0.1 (m/s²)²/Hz at these frequencies and above its
+# lowest-frequency bin too, so nothing else in the spectrum can be as prominent.
+TONES_HZ = {"a09z_mps2": 7.0, "a09y_mps2": 13.3}
+
+
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     """(campaign folder, run folder): an FFNN trained for a few steps."""
     root = tmp_path_factory.mktemp("notebooks")
-    campaign = write_tiny_campaign(root / "campaign")
+    campaign = write_tiny_campaign(root / "campaign",
+                                   tones={"te1": {name: (f, 30.0) for name, f in TONES_HZ.items()}})
     return campaign, train_tiny_run(campaign, root / "ffnn", "model=ffnn")
 
 
@@ -73,7 +84,18 @@ def test_explore_sortie_runs_on_a_sortie_with_a_gap(tiny_run, kernel_env):
     shown = texts(notebook)
     assert "te1: 397 samples x 47 channels at 100 Hz" in shown and "2 continuous segment(s)" in shown
     assert "te1.mcap" in shown and "split test" in shown  # the inspection table, with the manifest's split
-    assert "most prominent peaks: a09z_mps2" in shown
+    # the peaks are the tones put there, to the nearest Welch bin: the notebook takes 10 s per
+    # segment, capped at the longest continuous segment (te1's 247 rows after its gap), so the
+    # bins are FS_HZ / 247 apart and the argmax is at most half of that from the tone (plus the
+    # 0.005 Hz of printing to two decimals)
+    te1 = TINY_LAYOUT["te1"]
+    longest = te1["n"] - te1["drop"][-1] - 1
+    match = re.search(r"most prominent peaks: (.*)", shown)
+    assert match, shown
+    printed = {name: float(f) for name, f in re.findall(r"(\w+) ([\d.]+) Hz", match.group(1))}
+    assert list(printed) == list(TONES_HZ)
+    for name, f_hz in TONES_HZ.items():
+        assert abs(printed[name] - f_hz) <= FS_HZ / longest / 2 + 0.005, (name, printed[name])
     assert images(notebook) >= 2  # segments and rigid-body states; spectra
 
 

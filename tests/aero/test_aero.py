@@ -295,6 +295,49 @@ def test_task_coefficients_trains_a_static_map_of_the_derived_channels(coefficie
     assert info["feature_names"][-6:] == ["eps1x_ue", "eps1y_ue", "eps1z_ue", "eps2y_ue", "eps3y_ue", "eps4y_ue"]
 
 
+def check_network_routes(run: Path, rows: dict[str, dict], n_samples: int) -> None:
+    """The table's network derivatives are those of the run's checkpoint on the held-out samples.
+
+    A few training steps leave the network far from the aerodynamics (its derivatives have
+    neither the truth's size nor, often, its sign), so they cannot be checked against the truth;
+    what can be checked is that the table differentiates *this* network correctly. The partial
+    derivatives are recomputed here from the raw model and the normaliser's buffers, the chain
+    rule written out (∂C_j/∂x_i = ∂f_j/∂z_i · σ_Cj / σ_xi): they must agree with the table's to
+    float32 rounding (1e-4 of the scatter). The Delta method's central difference over ±5 % of
+    the input's spread equals the slope of the piecewise-linear (Leaky ReLU) network wherever no
+    kink falls within the step; a kink changes a sample's value by at most a slope jump, which is
+    of the order of the slopes' scatter over the samples, and only a small share of the samples
+    lie within 5 % of a spread from one, so the means agree within a tenth of that scatter. A
+    wrong step, input or output column, or a unit factor missed in either route fails one of
+    these."""
+    from flexid.aero.identify import identify
+    from flexid.data.channels import ChannelSet
+    from flexid.evaluation.evaluate import resolve_checkpoint
+    from flexid.training.run import load_checkpoint
+
+    module = load_checkpoint(resolve_checkpoint(run)[0])
+    channels = ChannelSet.from_config(module.hparams["run_info"]["config"]["channels"])
+    samples = identify(run).samples  # the samples flexid-derivatives averaged over
+    assert len(samples.frame) == n_samples
+    x = torch.as_tensor(channels.features(samples.frame), dtype=torch.float32)
+    normalizer = module.normalizer
+    z = ((x - normalizer.feature_mean) / normalizer.feature_std).requires_grad_(True)
+    y = module.model.eval()(z.unsqueeze(1))
+    checked = 0
+    for name, row in rows.items():
+        coefficient, variable = split_name(name)
+        if coefficient not in channels.outputs or variable not in channels.feature_names:
+            continue
+        j, i = channels.outputs.index(coefficient), list(channels.feature_names).index(variable)
+        grad, = torch.autograd.grad(y[:, j].sum(), z, retain_graph=True)
+        slope = grad[:, i].double() * float(normalizer.target_std[j]) / float(normalizer.feature_std[i])
+        assert row["autograd"] == pytest.approx(float(slope.mean()), abs=1e-4 * row["autograd_scatter"] + 1e-9), name
+        assert row["autograd_scatter"] == pytest.approx(float(slope.std(unbiased=False)), rel=1e-3), name
+        assert abs(row["delta"] - row["autograd"]) <= 0.1 * row["autograd_scatter"], name
+        checked += 1
+    assert checked == len(rows)  # every reported derivative is a network output's partial
+
+
 def test_flexid_derivatives_tables_runs_with_and_without_the_wing(coefficient_runs, flown_campaign, tmp_path):
     result = _run("flexid-derivatives", str(coefficient_runs["plain"]), str(coefficient_runs["wing"]),
                   "--out", str(tmp_path / "side"), cwd=tmp_path)
@@ -307,8 +350,17 @@ def test_flexid_derivatives_tables_runs_with_and_without_the_wing(coefficient_ru
     table = read_sortie(flown_campaign / "s3.mcap").metadata["simulator"]["stability_derivatives"]
     assert min(table["quasi_static"]["CLalpha"]) <= rows["CLalpha"]["truth"] <= max(table["quasi_static"]["CLalpha"])
     assert rows["Clp"]["truth"] == pytest.approx(table["quasi_static"]["Clp"][0])
-    for row in rows.values():
-        assert np.isfinite(row["ls"]) and np.isfinite(row["autograd"]) and np.isfinite(row["delta"])
+    check_network_routes(coefficient_runs["plain"], rows, document["samples"])
+    # Least squares on one held-out sortie in light turbulence: equation error takes the logged
+    # rates as the aerodynamic ones, but the aircraft's roll follows the rotational gust, which
+    # moves no air over the wing, so the rate derivatives come out strongly attenuated (Clp a few
+    # per cent of the truth here; on calm, noise-free flight the test above finds it within 10 %).
+    # What must hold whatever the turbulence is the sign of every derivative the maneuvers
+    # excited (ΔR² above Klein & Morelli's 0.5 %): a flipped axis, control or rate convention
+    # anywhere from the logger to the regression flips it.
+    for name, row in rows.items():
+        if row["identified"]:
+            assert np.sign(row["ls"]) == np.sign(row["truth"]), (name, row["ls"], row["truth"])
     side = pd.read_csv(tmp_path / "side.csv")
     assert len(side) == len(rows) and any("coefficients_wing" in c for c in side.columns)
     wing = json.loads((coefficient_runs["wing"] / "derivatives" / "derivatives.json").read_text())

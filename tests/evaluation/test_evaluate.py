@@ -44,6 +44,43 @@ def evaluate_config(run: Path, *overrides: str):
     return cfg
 
 
+def persistence_one_step(campaign: Path, sortie_ids, span: int) -> pd.DataFrame:
+    """Persistence's one-step RMSE and NRMSE per output, pooled over ``sortie_ids``, computed
+    straight from the files: in every continuous segment, each row from ``span`` on is
+    predicted by the row before it (heading errors wrapped to ±180°; its NRMSE left out)."""
+    from flexid.data.sortie_file import read_sortie
+
+    outputs = list(load_channel_set("eolo").outputs)
+    targets, errors = [], []
+    for sortie_id in sortie_ids:
+        values = read_sortie(campaign / f"{sortie_id}.mcap").frame
+        for start, stop in read_sortie(campaign / f"{sortie_id}.mcap").segments:
+            rows = values[outputs].to_numpy()[start:stop]
+            targets.append(rows[span:])
+            errors.append(rows[span:] - rows[span - 1:-1])
+    targets, errors = np.concatenate(targets), np.concatenate(errors)
+    heading = outputs.index("psi_deg")
+    errors[:, heading] = (errors[:, heading] + 180.0) % 360.0 - 180.0
+    rmse = np.sqrt((errors**2).mean(axis=0))
+    nrmse = rmse / targets.std(axis=0)
+    nrmse[heading] = np.nan
+    return pd.DataFrame({"n": len(errors), "rmse": rmse, "nrmse": nrmse}, index=outputs)
+
+
+def check_persistence_against_the_files(metrics: pd.DataFrame, campaign: Path, span: int) -> None:
+    """The one-step persistence rows of ``metrics`` are :func:`persistence_one_step` of the
+    held-out files, to float32 rounding (the data module holds float32 rows of order 50, the
+    errors are of order 1: 1e-5 relative)."""
+    rows = metrics[(metrics["mode"] == "one_step") & (metrics.predictor == "persistence")]
+    for sortie, ids in (("te1", ["te1"]), ("te2", ["te2"]), ("all", ["te1", "te2"])):
+        expected = persistence_one_step(campaign, ids, span)
+        scored = rows[rows.sortie == sortie].set_index("channel").loc[expected.index]
+        assert (scored.n == expected.n).all(), sortie
+        np.testing.assert_allclose(scored.rmse, expected.rmse, rtol=1e-5, err_msg=sortie)
+        linear = expected.nrmse.notna()
+        np.testing.assert_allclose(scored.nrmse[linear], expected.nrmse[linear], rtol=1e-5, err_msg=sortie)
+
+
 @pytest.mark.parametrize("model, tuned_lag", [("ffnn", 1), ("lstm", 1), ("ffnn", 12), ("lstm", 12)])
 def test_evaluation_scores_every_mode_on_the_same_samples(trained_runs, model, tuned_lag):
     campaign, runs = trained_runs
@@ -70,6 +107,13 @@ def test_evaluation_scores_every_mode_on_the_same_samples(trained_runs, model, t
     segment = metrics[(metrics["mode"] == "free_run_segment") & (metrics.channel == "q_dps")].set_index(
         ["sortie", "predictor"]).n
     assert segment["te1", "network"] == one_step["te1", "network"]  # free-run covers the whole segment
+    # the values, not only the counts: the baseline every skill refers to, recomputed from the files
+    check_persistence_against_the_files(metrics, campaign, span)
+    # a random walk's next step is its current value plus a unit-variance step: persistence's
+    # RMSE is 1 in expectation, within 3/sqrt(2n) (n ≥ 250 held-out targets: 13 %) per channel
+    pooled = metrics[(metrics["mode"] == "one_step") & (metrics.sortie == "all") & (metrics.predictor == "persistence")]
+    walks = pooled[~pooled.channel.isin(["mean", "psi_deg"])]
+    np.testing.assert_allclose(walks.rmse, 1.0, rtol=3 / np.sqrt(2 * walks.n.min()))
     # the noise floor comes from the sorties' metadata
     assert np.allclose(metrics[metrics.channel == "q_dps"].noise_sigma, 0.5)
     assert any(note.startswith("one-step noise floor: mean NRMSE") for note in evaluation.notes)
@@ -299,6 +343,9 @@ def test_the_command_writes_its_files_tensorboard_and_compares(trained_runs, tmp
         assert "persistence" in result.stdout and "report:" in result.stdout
     out = runs["ffnn"] / "evaluation"
     metrics = pd.read_csv(out / "metrics.csv")
+    check_persistence_against_the_files(metrics, campaign, span=1)  # the written table's numbers
+    network = metrics[(metrics["mode"] == "one_step") & (metrics.predictor == "network")]
+    assert (network.n == metrics[(metrics["mode"] == "one_step") & (metrics.predictor == "persistence")].n.to_numpy()).all()
     document = json.loads((out / "metrics.json").read_text())
     assert len(document["metrics"]) == len(metrics) and document["sorties"][0]["id"] == "te1"
     assert {"te1_one_step.png", "te1_free_run_segment.png", "te1_horizon.png"} <= {p.name for p in (out / "figures").iterdir()}

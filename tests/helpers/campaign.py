@@ -41,11 +41,24 @@ TINY_LAYOUT = {"tr1": dict(n=600, seed=1), "tr2": dict(n=500, seed=2, drop=range
 TINY_SPLIT = {"train": ["tr1", "tr2"], "validation": ["va1"], "test": ["te1", "te2"]}
 
 
-def write_tiny_campaign(folder: Path) -> Path:
+def add_tone(frame: pd.DataFrame, channel: str, frequency_hz: float, amplitude: float) -> pd.DataFrame:
+    """``frame`` with ``amplitude · sin(2π f t)`` added to ``channel``, t the frame's time index
+    (so the phase runs on across a logging gap): a known spectral line for a test to find."""
+    frame = frame.copy()
+    frame[channel] = frame[channel] + amplitude * np.sin(2 * np.pi * frequency_hz * frame.index.to_numpy())
+    return frame
+
+
+def write_tiny_campaign(folder: Path, tones: dict[str, dict[str, tuple[float, float]]] | None = None) -> Path:
+    """The :data:`TINY_LAYOUT` campaign; ``tones``: sortie id -> {channel: (frequency_hz, amplitude)}
+    sinusoids added on top of the random walks (:func:`add_tone`)."""
     from flexid.data.channels import load_channel_set
 
     channels = load_channel_set("eolo")
     frames = {i: random_walk_frame(channels.channel_names, **spec) for i, spec in TINY_LAYOUT.items()}
+    for sortie_id, lines in (tones or {}).items():
+        for channel, (frequency_hz, amplitude) in lines.items():
+            frames[sortie_id] = add_tone(frames[sortie_id], channel, frequency_hz, amplitude)
     return write_campaign(folder, frames, TINY_SPLIT, metadata={"noise_sigma": {n: 0.5 for n in channels.outputs}})
 
 
@@ -61,3 +74,40 @@ def train_tiny_run(campaign: Path, run_dir: Path, *overrides: str) -> Path:
         capture_output=True, text=True, timeout=300, env={"OMP_NUM_THREADS": "1", "PATH": str(bin_dir)})
     assert result.returncode == 0, result.stderr[-3000:]
     return run_dir
+
+
+# A linear system for tests that need a known best predictor: every output but heading follows
+# y(t+1) = a·y(t) + b·u(t) + e(t+1), u one of the five controls (white, unit variance) and e white
+# of σ NOISE; heading random-walks as in random_walk_frame; every other channel is white.
+LINEAR_SYSTEM = {"a": 0.9, "b": 0.5, "noise": 0.05}
+
+
+def linear_system_frame(channels, n: int, seed: int, drop=()) -> pd.DataFrame:
+    """Rows of :data:`LINEAR_SYSTEM` for a channel set's names (its controls drive its outputs),
+    started in the stationary distribution; ``drop``: row positions left out (a logging gap)."""
+    rng = np.random.default_rng(seed)
+    a, b, noise = LINEAR_SYSTEM["a"], LINEAR_SYSTEM["b"], LINEAR_SYSTEM["noise"]
+    names = list(channels.channel_names)
+    frame = pd.DataFrame(rng.normal(size=(n, len(names))), columns=names, index=np.arange(n) / FS_HZ)
+    controls = [spec.name for spec in channels.specs if spec.group == "controls"]
+    states = [name for name in channels.outputs if name != "psi_deg"]
+    u = frame[controls].to_numpy()
+    y = np.zeros((n, len(states)))
+    y[0] = rng.normal(0, np.sqrt((b**2 + noise**2) / (1 - a**2)), len(states))
+    driver = np.arange(len(states)) % len(controls)
+    for t in range(n - 1):
+        y[t + 1] = a * y[t] + b * u[t, driver] + noise * rng.normal(size=len(states))
+    frame[states] = y
+    frame["psi_deg"] = np.mod(170.0 + np.cumsum(rng.normal(0.5, 2.0, n)) + 180.0, 360.0) - 180.0
+    return frame.drop(frame.index[list(drop)])
+
+
+def write_linear_campaign(folder: Path, channel_set: str = "eolo") -> Path:
+    """The :data:`TINY_LAYOUT` campaign with :func:`linear_system_frame` sorties; every output's
+    noise σ recorded as LINEAR_SYSTEM's."""
+    from flexid.data.channels import load_channel_set
+
+    channels = load_channel_set(channel_set)
+    frames = {i: linear_system_frame(channels, **spec) for i, spec in TINY_LAYOUT.items()}
+    return write_campaign(folder, frames, TINY_SPLIT,
+                          metadata={"noise_sigma": {n: LINEAR_SYSTEM["noise"] for n in channels.outputs}})

@@ -14,7 +14,7 @@ from hydra import compose, initialize_config_module
 from flexid.config import CONFIG_MODULE
 from flexid.evaluation.compare import comparison_table, load_metrics
 from flexid.online.replay import percent_rmse, replay, write_outputs
-from tests.helpers.campaign import TINY_LAYOUT, write_tiny_campaign
+from tests.helpers.campaign import LINEAR_SYSTEM, TINY_LAYOUT, write_linear_campaign, write_tiny_campaign
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning")
 
@@ -46,6 +46,64 @@ def test_rls_replay_scores_every_held_out_sample_beside_the_baselines(campaign, 
     assert 0 < summary["cpu_median_ms"] <= summary["cpu_max_ms"]   # CPU time per step beside the wall time
     assert all(t.n_hidden.max() == 0 for t in traces)  # RLS has no hidden units
     assert set(summary["pct_rmse"]) == {"rls", "persistence", "linear_arx"}
+
+
+def test_on_a_known_linear_system_the_scores_are_the_systems_and_the_files_hold_them(tmp_path):
+    """Held-out sorties of y(t+1) = a·y(t) + b·u(t) + e (tests.helpers.campaign.LINEAR_SYSTEM),
+    replayed through RLS on the rigid set (window 1: the regressors are y(t) and u(t)). What each
+    predictor must score follows from the system:
+
+    - persistence errs by (a-1)·y + b·u + e, variance (1-a)²·var(y) + b² + σ² with the
+      stationary var(y) = (b² + σ²)/(1 - a²): RMSE 0.516. The error is 95 % white (b·u + e),
+      so its sample RMSE over n targets has a relative sd of 1/sqrt(2n) (2.7 % for n ≈ 690):
+      within three of those. And it is the files' own rows shifted by one: recomputed here from
+      them, it must agree to float32 rounding.
+    - the offline ARX (least squares over the N ≈ 1090 training windows, p = 20 parameters)
+      leaves the noise, MSE σ²(1 + p/N) in expectation; over the 12 independent linear outputs
+      the mean MSE/σ² has an sd of sqrt(2/(12 n)): between 1 - 3 sd and 1 + 2p/N + 3 sd.
+    - RLS holds the system in its model class: starting from P = I it recovers it within about
+      p samples, erring up to the target's spread before, and its constant trace keeps a gain
+      that follows the noise, at most doubling its variance after. Allowing 2p transient samples
+      per sortie: MSE ≤ (2·2p·var(y) + 2nσ²)/n, well under persistence's.
+    - the files written hold the same numbers.
+    """
+    campaign = write_linear_campaign(tmp_path / "campaign", "rigid")
+    cfg = online_config(campaign, "rls")
+    metrics, traces, summary = replay(cfg, tmp_path / "run")
+    a, b, sigma = LINEAR_SYSTEM["a"], LINEAR_SYSTEM["b"], LINEAR_SYSTEM["noise"]
+    var_y = (b**2 + sigma**2) / (1 - a**2)
+    pooled = metrics[metrics.sortie == "all"].pivot_table(index="channel", columns="predictor", values="rmse")
+    linear = [c for c in pooled.index if c not in ("mean", "psi_deg")]
+    assert len(linear) == 12
+    n = int(metrics[(metrics.sortie == "all") & (metrics.channel == "mean") & (metrics.predictor == "rls")].n.iloc[0])
+    persistence_rmse = np.sqrt((1 - a) ** 2 * var_y + b**2 + sigma**2)
+    np.testing.assert_allclose(pooled.loc[linear, "persistence"], persistence_rmse, rtol=3 / np.sqrt(2 * n))
+    # persistence recomputed from the files: every segment's rows, the target row's value
+    # against the row before it
+    from flexid.data.sortie_file import read_sortie
+
+    errors = []
+    for sortie_id in ("te1", "te2"):
+        sortie = read_sortie(campaign / f"{sortie_id}.mcap")
+        values = sortie.frame[linear].to_numpy()
+        errors += [np.diff(values[start:stop], axis=0) for start, stop in sortie.segments]
+    errors = np.concatenate(errors)
+    assert len(errors) == n
+    np.testing.assert_allclose(pooled.loc[linear, "persistence"], np.sqrt((errors**2).mean(axis=0)), rtol=1e-5)
+    p, n_train = 20, TINY_LAYOUT["tr1"]["n"] - 1 + TINY_LAYOUT["tr2"]["n"] - len(TINY_LAYOUT["tr2"]["drop"]) - 2
+    arx_ratio = float(np.mean(pooled.loc[linear, "linear_arx"] ** 2)) / sigma**2
+    spread = 3 * np.sqrt(2 / (len(linear) * n))
+    assert 1 - spread < arx_ratio < 1 + 2 * p / n_train + spread, arx_ratio
+    rls_bound = np.sqrt((2 * 2 * p * var_y + 2 * n * sigma**2) / n)
+    assert (pooled.loc[linear, "rls"] < rls_bound).all(), (pooled.loc[linear, "rls"], rls_bound)
+    assert rls_bound < persistence_rmse * (1 - 3 / np.sqrt(2 * n))
+    write_outputs(tmp_path / "run", metrics, traces, summary, list(cfg.trace_channels), tensorboard=False)
+    written = pd.read_csv(tmp_path / "run" / "evaluation" / "metrics.csv")
+    key = ["sortie", "predictor", "channel"]
+    pd.testing.assert_series_equal(written.set_index(key).rmse.sort_index(), metrics.set_index(key).rmse.sort_index())
+    document = json.loads((tmp_path / "run" / "evaluation" / "metrics.json").read_text())
+    for predictor, table in summary["pct_rmse"].items():
+        assert document["pct_rmse"][predictor] == pytest.approx(table, rel=1e-12), predictor
 
 
 def test_percent_rmse_by_hand():

@@ -7,6 +7,7 @@ from flexid.simulator.trim import linear_modes, solve_trim
 
 
 FS = 100.0
+WELCH_BIN_HZ = FS / 1024  # the spectra's frequency resolution (nperseg 1024)
 
 
 def rms(x):
@@ -48,8 +49,15 @@ def test_wing_accelerometer_spectra_peak_at_the_modes(nominal, turbulent_pair):
     band = (f > 5.0) & (f < 15.0)
     ratio = signal.savgol_filter(p_flex[band] / p_rigid[band], 9, 2)
     assert abs(f[band][np.argmax(ratio)] / f_anti - 1) < 0.2
+    # The in-plane mode is lightly damped: its peak is sharp, and the tips' lateral spectra must
+    # put it inside the mode's half-power band, ±ζ·f_n (the displacement-to-acceleration shift of
+    # the peak, f_n(1/sqrt(1 - 2ζ²) - 1), is under 0.01 Hz here), widened by half a Welch bin.
+    # A spectrum estimate errs by a factor 2 (needed to move the argmax outside that band) only
+    # at > 4 sd with the ~46 Welch averages of 240 s.
+    inplane = modes["in_plane"]
     for name in ("a09y_mps2", "a19y_mps2"):
-        assert abs(_peak_hz(frame[name].to_numpy(), 2.5, 30.0) / f_inplane - 1) < 0.05, name
+        tolerance_hz = inplane.damping_ratio * f_inplane + WELCH_BIN_HZ / 2
+        assert abs(_peak_hz(frame[name].to_numpy(), 2.5, 30.0) - f_inplane) < tolerance_hz, name
 
 
 def test_strain_responds_to_gusts_at_the_modes(nominal, turbulent_flight):
@@ -69,7 +77,12 @@ def test_strain_responds_to_gusts_at_the_modes(nominal, turbulent_flight):
     f_sym = modes["symmetric_bending"]
     damped = f_sym.frequency_hz * np.sqrt(max(1 - 2 * f_sym.damping_ratio**2, 0.1))  # response peak
     assert abs(response_peak("eps1y_ue", 2.5, 30.0) / damped - 1) < 0.15
-    assert abs(response_peak("eps1z_ue", 12.0, 30.0) / modes["torsion"].frequency_hz - 1) < 0.1
+    # torsion (ζ ≈ 0.08): the strain's response peak, f_n·sqrt(1 - 2ζ²), within the mode's
+    # half-power band ±ζ·f_n plus half a Welch bin, as for the in-plane mode above
+    torsion = modes["torsion"]
+    torsion_peak = torsion.frequency_hz * np.sqrt(1 - 2 * torsion.damping_ratio**2)
+    tolerance_hz = torsion.damping_ratio * torsion.frequency_hz + WELCH_BIN_HZ / 2
+    assert abs(response_peak("eps1z_ue", 12.0, 30.0) - torsion_peak) < tolerance_hz
 
 
 def test_measured_strain_spectrum_above_noise_floor(turbulent_flight):

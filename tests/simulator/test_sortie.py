@@ -54,7 +54,9 @@ def test_metadata(short_sortie):
 
 
 def test_noise_floor_matches_metadata(short_sortie):
-    """Measured minus ideal has the σ the metadata declares (white-noise channels)."""
+    """Measured minus ideal has the σ the metadata declares (white-noise channels): the sample σ
+    of N white samples has a relative sd of 1/sqrt(2N) (0.75 % for the ~8800 logged rows), so it
+    must agree within three of those."""
     from flexid.simulator.sensors import ideal_channels
 
     sortie, record, prepared, _ = short_sortie
@@ -62,7 +64,7 @@ def test_noise_floor_matches_metadata(short_sortie):
     keep = np.isin(np.arange(len(record)) / 100.0, sortie.time_s)
     for name in ("a05z_mps2", "eps2y_ue", "airspeed_mps", "elevator_deg"):
         residual = sortie.frame[name].to_numpy() - ideal[name][keep]
-        assert residual.std() == pytest.approx(sortie.metadata["noise_sigma"][name], rel=0.1)
+        assert residual.std() == pytest.approx(sortie.metadata["noise_sigma"][name], rel=3 / np.sqrt(2 * len(residual)))
 
 
 def test_deterministic_from_seed():

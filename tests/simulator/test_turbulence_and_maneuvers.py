@@ -4,7 +4,8 @@ import pytest
 
 from flexid.simulator.maneuvers import (MANEUVERS, doublet, log_sweep, make_maneuver, schroeder_multisines,
                                         three_two_one_one)
-from flexid.simulator.turbulence import TURBULENCE_LEVELS_W20_MPS, gust_history, low_altitude_scales
+from flexid.simulator.turbulence import (N_TURB_STATE, TURBULENCE_LEVELS_W20_MPS, dryden_step, gust_history,
+                                        low_altitude_scales)
 
 
 def test_low_altitude_scales_match_spec():
@@ -16,15 +17,63 @@ def test_low_altitude_scales_match_spec():
     assert sigma_w == pytest.approx(0.7, rel=0.01)
 
 
+# The flight condition of the gust tests: 20 m/s at 50 m in W20 = 7 m/s, span 4 m (SPEC §4).
+GUST_CONDITION = dict(airspeed=20.0, altitude_m=50.0, w20_mps=7.0, span_m=4.0)
+
+
+def dryden_impulse_response(noise_channel: int, n_steps: int, dt: float) -> np.ndarray:
+    """(n_steps, 6) gusts after a unit impulse in one of the filters' four white-noise inputs."""
+    state, gust, out = np.zeros(N_TURB_STATE), np.zeros(6), np.zeros((n_steps, 6))
+    for k in range(n_steps):
+        noise = np.zeros(4)
+        noise[noise_channel] = 1.0 if k == 0 else 0.0
+        dryden_step(state, noise, GUST_CONDITION["airspeed"], GUST_CONDITION["altitude_m"],
+                    GUST_CONDITION["w20_mps"], GUST_CONDITION["span_m"], dt, gust)
+        out[k] = gust
+    return out
+
+
+def stationary_variances(dt: float) -> np.ndarray:
+    """Exact stationary variances of the discrete u, v, w filters driven by unit white noise:
+    the sum of their squared impulse responses, taken over 40 correlation times (the tail left
+    out is below e^-80)."""
+    L_u, L_w, _, _ = low_altitude_scales(GUST_CONDITION["altitude_m"], GUST_CONDITION["w20_mps"])
+    variances = []
+    for component, scale in ((0, L_u), (1, L_u), (2, L_w)):
+        response = dryden_impulse_response(component, int(40 * scale / GUST_CONDITION["airspeed"] / dt), dt)
+        variances.append(np.sum(response[:, component] ** 2))
+    return np.array(variances)
+
+
+def test_gust_filters_deliver_the_mil_spec_intensities():
+    """At the simulator's 500 Hz the discrete filters' exact variance is MIL-F-8785C's σ²: the
+    Tustin discretisation errs by O(dt/τ), here dt/τ = 0.002 s / 2.5 s (w, the shortest
+    correlation time) = 8e-4, so 0.2 % is a bound, not a fit: a wrong gain or scale length in
+    any filter moves it by far more."""
+    _, _, sigma_u, sigma_w = low_altitude_scales(GUST_CONDITION["altitude_m"], GUST_CONDITION["w20_mps"])
+    np.testing.assert_allclose(stationary_variances(1 / 500), [sigma_u**2, sigma_u**2, sigma_w**2], rtol=2e-3)
+
+
 def test_gust_intensities():
-    """Ten minutes at 500 Hz: the filters deliver the MIL-F-8785C σ (sampling spread of a
-    ten-minute record with Lu/V ≈ 10 s correlation: ~15 %)."""
-    gusts = gust_history(300_000, 1 / 500, 20.0, 50.0, 7.0, 4.0, seed=7)
-    _, _, sigma_u, sigma_w = low_altitude_scales(50.0, 7.0)
-    assert gusts[:, 0].std() == pytest.approx(sigma_u, rel=0.2)
-    assert gusts[:, 1].std() == pytest.approx(sigma_u, rel=0.2)
-    assert gusts[:, 2].std() == pytest.approx(sigma_w, rel=0.15)
-    assert abs(gusts[:, 2].mean()) < 0.2
+    """A seeded record is a sample of the filters' process: its σ and mean agree with the exact
+    ones within three sampling standard deviations, computed from the Dryden correlation times.
+    For a record of T s, var(sample variance) ≈ (2/T)∫R(τ)²dτ and var(mean) ≈ (1/T)∫R(τ)dτ; with
+    τ = L/V, u's R = σ²e^(-|t|/τ) gives ∫R² = σ⁴τ, ∫R = 2σ²τ, and v's and w's second-order
+    R = σ²(1 - |t|/2τ)e^(-|t|/τ) gives ∫R² = 0.625 σ⁴τ, ∫R = σ²τ. So the σ's relative sd is
+    ½·sqrt(2τ/T) (u) and ½·sqrt(1.25τ/T) (v, w): at T = 10 000 s, τ_u = τ_v ≈ 10 s and
+    τ_w = 2.5 s, 2.2 %, 1.8 % and 0.9 %. The record is sampled at 50 Hz to keep it fast; the
+    exact variances are those of the filters at that step."""
+    dt, duration_s = 1 / 50, 10_000.0
+    V = GUST_CONDITION["airspeed"]
+    L_u, L_w, _, _ = low_altitude_scales(GUST_CONDITION["altitude_m"], GUST_CONDITION["w20_mps"])
+    gusts = gust_history(int(duration_s / dt), dt, V, GUST_CONDITION["altitude_m"], GUST_CONDITION["w20_mps"],
+                         GUST_CONDITION["span_m"], seed=7)[:, :3]
+    sigma = np.sqrt(stationary_variances(dt))
+    tau = np.array([L_u, L_u, L_w]) / V
+    sd_sigma = 0.5 * np.sqrt(np.array([2.0, 1.25, 1.25]) * tau / duration_s)  # relative
+    sd_mean = sigma * np.sqrt(np.array([2.0, 1.0, 1.0]) * tau / duration_s)
+    assert np.all(np.abs(gusts.std(axis=0) / sigma - 1) < 3 * sd_sigma), (gusts.std(axis=0) / sigma - 1, sd_sigma)
+    assert np.all(np.abs(gusts.mean(axis=0)) < 3 * sd_mean), (gusts.mean(axis=0), sd_mean)
 
 
 def test_calm_air_has_no_gusts():
