@@ -503,7 +503,7 @@ def dropout_threshold(steps: np.ndarray) -> float:
 
 
 def resample(
-    time_s: np.ndarray,
+    time_s: np.ndarray | dict[str, np.ndarray],
     values: dict[str, np.ndarray],
     rate_hz: float,
     hold: set[str] = frozenset(),
@@ -511,7 +511,9 @@ def resample(
 ) -> Resampled:
     """Put channels sampled at their own times onto one uniform grid at ``rate_hz``.
 
-    ``time_s`` (rows,) is shared; each channel in ``values`` (rows,) uses its non-NaN rows.
+    ``time_s`` (rows,) is shared, each channel in ``values`` (rows,) using its non-NaN rows, or
+    a dict of each channel's own increasing times (a flight log's topics: no shared axis padded
+    with NaN, which for six topics on their own clocks was ten times the data).
     Channels in ``hold`` take the last sample at or before each grid point (zero-order hold);
     the others are interpolated linearly, those in ``wraps`` (degrees) through their unwrapped
     series so a heading crossing ±180° does not sweep through 0. The grid runs over the time
@@ -523,8 +525,9 @@ def resample(
     """
     samples = {}
     for name, v in values.items():
+        t = time_s[name] if isinstance(time_s, dict) else time_s
         ok = ~np.isnan(v)
-        t_c, v_c = time_s[ok], v[ok]
+        t_c, v_c = t[ok], v[ok]
         if len(t_c) < 2:
             raise ValueError(f"channel '{name}' has {len(t_c)} sample(s); resampling needs at least two")
         samples[name] = (t_c, v_c)
@@ -533,8 +536,9 @@ def resample(
     if stop <= start:
         raise ValueError("the channels never overlap in time (one ends before another begins)")
     points = (stop - start) * rate_hz
-    if not points < MAX_GRID_POINTS_PER_ROW * len(time_s):
-        raise ValueError(f"{rate_hz:g} Hz puts {points:.3g} grid points on the log's {len(time_s)} rows (at most "
+    rows = max(len(t) for t in time_s.values()) if isinstance(time_s, dict) else len(time_s)
+    if not points < MAX_GRID_POINTS_PER_ROW * rows:
+        raise ValueError(f"{rate_hz:g} Hz puts {points:.3g} grid points on the log's {rows} rows (at most "
                          f"{MAX_GRID_POINTS_PER_ROW} per row); pick a rate near the channels' own")
     n = int(math.floor(points + 1e-9)) + 1
     grid = start + np.arange(n) / rate_hz
@@ -674,6 +678,8 @@ def import_log(
         if rate_hz is None and clocks > 1:
             raise ConfigError(f"{log_path}: the mapped fields come from {clocks} topics, each on its own clock; "
                               f"pass --rate HZ to resample them onto one grid")
+        if rate_hz is None:  # one topic instance: one clock that every channel shares
+            time_s = next(iter(time_s.values()))
     else:
         converted = [n for n in names if mapping.channels[n].convert]
         if converted:
@@ -744,23 +750,26 @@ def import_log(
 
 
 def _read_flight_log(log_path: Path, mapping: ImportMapping, names: list[str], source: str):
-    """A PX4 ULog's or ArduPilot DataFlash log's mapped fields on one time axis, as a multi-rate
-    CSV has them: the union of their topics' timestamps (seconds from the log's start), each
-    channel NaN where its topic has no sample. Returns the axis, the start in ns, the raw values
-    and how many topic instances (clocks) they come from."""
+    """A PX4 ULog's or ArduPilot DataFlash log's mapped fields, each on its own topic's times
+    (seconds from the log's start, increasing; of a repeated timestamp, its last sample).
+    Returns the times and raw values per channel, the start in ns, and how many topic instances
+    (clocks) they come from."""
     from flexid.data.flight_logs import FieldReference, read_fields
 
     references = {n: FieldReference.parse(mapping.channels[n].column, mapping.channels[n].convert, source, n)
                   for n in names}
     times, values, start_us = read_fields(log_path, references)
-    axis = np.unique(np.concatenate(list(times.values())))
-    raw = {}
+    own_times, raw = {}, {}
     for name in names:
-        column = np.full(len(axis), np.nan)
-        column[np.searchsorted(axis, times[name])] = values[name]  # a repeated timestamp: its last sample
-        raw[name] = column
+        t, v = np.asarray(times[name], dtype=np.float64), np.asarray(values[name], dtype=np.float64)
+        if len(t) > 1 and not np.all(t[1:] > t[:-1]):
+            order = np.argsort(t, kind="stable")
+            t, v = t[order], v[order]
+            last = np.append(t[1:] != t[:-1], True)
+            t, v = t[last], v[last]
+        own_times[name], raw[name] = t, v
     clocks = len({(r.topic, r.instance) for r in references.values()})
-    return axis, start_us * 1000, raw, clocks
+    return own_times, start_us * 1000, raw, clocks
 
 
 def _uniform(time_s, values, mapping: ImportMapping, log_path: Path):
