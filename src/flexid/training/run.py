@@ -333,6 +333,7 @@ def _flat_hparams(cfg: DictConfig) -> dict[str, Any]:
 
 # What a checkpoint's run_info must hold for load_checkpoint to rebuild its network.
 RUN_INFO_KEYS = ("config", "feature_names", "target_names", "target_mode", "outputs", "sizes")
+_EXPECTED_CHECKPOINT = "expected a checkpoint written by flexid-train (its checkpoints/best-*.ckpt or last.ckpt)"
 FLEXID_VERSION = importlib.metadata.version("flexid")
 
 
@@ -346,7 +347,6 @@ def _written_by_newer(info: dict) -> str:
     if written is None or _version_key(written) <= _version_key(FLEXID_VERSION):
         return ""
     return f"; it was written by flexid {written}, newer than this flexid {FLEXID_VERSION}: upgrade flexid to read it"
-_EXPECTED_CHECKPOINT = "expected a checkpoint written by flexid-train (its checkpoints/best-*.ckpt or last.ckpt)"
 
 
 def _torch_load_problem(err: Exception) -> str:
@@ -416,8 +416,8 @@ def _untrusted_target(config: dict, trusted: tuple[str, ...]) -> str | None:
 def load_checkpoint(path, trusted_targets: tuple[str, ...] = ()) -> IdentificationModule:
     """Rebuild a trained module from its checkpoint alone, through the safe loader
     (``weights_only=True``: tensors and plain containers only, nothing is unpickled). Its config
-    may only name flexid's own networks, losses and torch's optimizers (:data:`TRUSTED_TARGETS`);
-    a model class of your own: ``trusted_targets=("mypackage.",)``."""
+    may only name flexid's own networks, losses and data module and torch's optimizers
+    (:data:`TRUSTED_TARGETS`); a model class of your own: ``trusted_targets=("mypackage.",)``."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"no checkpoint at {path}")
@@ -431,9 +431,9 @@ def load_checkpoint(path, trusted_targets: tuple[str, ...] = ()) -> Identificati
         untrusted = _untrusted_target(info["config"], TRUSTED_TARGETS + tuple(trusted_targets))
         if untrusted:
             raise CheckpointError(path, f"its config names {untrusted}, which flexid does not build from a "
-                                        f"checkpoint (it would run at load): only flexid's networks and losses and "
-                                        f"torch.optim's classes; a model of your own: load_checkpoint(path, "
-                                        f"trusted_targets=('yourpackage.',))")
+                                        f"checkpoint (it would run at load): only flexid's networks, losses and data "
+                                        f"module and torch.optim's classes; a model of your own: "
+                                        f"load_checkpoint(path, trusted_targets=('yourpackage.',))")
         channels = ChannelSet.from_config(info["config"]["channels"])
         normalizer = Normalizer(len(info["feature_names"]), len(info["target_names"]), info["feature_names"],
                                 info["target_names"], info["target_mode"])
