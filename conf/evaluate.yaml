@@ -46,6 +46,10 @@ threads: null              # torch intra-op threads; null: torch's default
 out_dir: null              # null: <run>/evaluation
 figures: true
 tensorboard: true
+# mcap: <out_dir>/predictions/<sortie>.mcap per held-out sortie, the measured outputs and the
+# network's one-step and whole-segment free-run predictions and errors as topics
+# (/measured/imu, /predicted/one_step/imu, /error/free_run_segment/imu, ...) for Foxglove
+predictions: null
 
 hydra:
   run:

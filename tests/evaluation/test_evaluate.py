@@ -370,3 +370,56 @@ def test_the_command_writes_its_files_tensorboard_and_compares(trained_runs, tmp
 def test_the_evaluate_config_composes():
     cfg = compose("evaluate", ["run=somewhere"])
     assert OmegaConf.to_container(cfg.free_run)["horizons_s"] == [1.0, 5.0] and cfg.checkpoint == "best"
+
+
+def read_predictions_log(path: Path) -> dict[str, dict[str, np.ndarray]]:
+    """topic -> field -> values, and '_log_time' -> ns, read with the stock MCAP reader and its
+    protobuf decoder (as Foxglove reads the file)."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    topics: dict[str, dict[str, list]] = {}
+    with open(path, "rb") as stream:
+        for _, channel, message, proto in make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            fields = topics.setdefault(channel.topic, {"_log_time": []})
+            fields["_log_time"].append(message.log_time)
+            for descriptor, value in proto.ListFields():
+                fields.setdefault(descriptor.name, []).append(value)
+    return {topic: {name: np.asarray(values) for name, values in fields.items()} for topic, fields in topics.items()}
+
+
+@pytest.mark.parametrize("model", ["ffnn", "lstm"])
+def test_the_predictions_log_holds_the_evaluations_numbers_for_a_stock_reader(trained_runs, tmp_path, model):
+    """predictions=mcap: per held-out sortie, the measured outputs and the network's one-step and
+    whole-segment predictions and errors as topics, on the sortie's clock; the RMSE of the
+    file's errors is metrics.csv's, so the file shows exactly what was scored."""
+    from flexid.data.channels import ChannelSet
+    from flexid.evaluation.report import write_outputs
+
+    _, runs = trained_runs
+    evaluation = evaluate(evaluate_config(runs[model], "predictions=mcap"))
+    channels = ChannelSet.from_config(evaluation.channels_config)
+    paths = write_outputs(evaluation, tmp_path / "out", channels, draw=False, tensorboard=False)
+    metrics = evaluation.metrics
+    for sortie in evaluation.sorties:
+        log = read_predictions_log(paths[f"predictions/{sortie.id}.mcap"])
+        time_s, measured, one_step = evaluation.series["one_step", sortie.id]
+        def layer(name):  # (rows, outputs) in the evaluation's output order, from the layer's group topics
+            return np.stack([log[f"/{name}{channels.topic(o)}"][o] for o in evaluation.outputs], axis=1)
+        imu = log["/measured/imu"]
+        assert np.array_equal(imu["_log_time"], sortie.start_time_ns + np.rint(time_s * 1e9).astype(np.int64))
+        np.testing.assert_allclose(imu["timestamp"], sortie.start_time_ns / 1e9 + time_s, rtol=0, atol=1e-9)
+        assert np.array_equal(layer("measured"), measured) and np.array_equal(layer("predicted/one_step"), one_step)
+        for mode in ("one_step", "free_run_segment"):
+            error = layer(f"error/{mode}")
+            scored = metrics[(metrics["mode"] == mode) & (metrics.sortie == sortie.id) & (metrics.predictor == "network")
+                             & (metrics.channel != "mean")].set_index("channel").loc[list(evaluation.outputs)]
+            rmse = np.sqrt(np.nanmean(error ** 2, axis=0))
+            np.testing.assert_allclose(rmse, scored.rmse, rtol=1e-6)
+            assert (~np.isnan(error)).sum(axis=0).tolist() == scored.n.tolist()
+    # without predictions=mcap nothing is kept or written; any other value is a setting error
+    plain = evaluate(evaluate_config(runs[model]))
+    assert not plain.series and not any(k.startswith("predictions/") for k in
+                                        write_outputs(plain, tmp_path / "plain", channels, draw=False, tensorboard=False))
+    with pytest.raises(ConfigError, match="predictions must be null or one of \\['mcap'\\]"):
+        evaluate(evaluate_config(runs[model], "predictions=csv"))

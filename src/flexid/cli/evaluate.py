@@ -2,6 +2,7 @@
 
     flexid-evaluate run=outputs/demo/ffnn
     flexid-evaluate run=outputs/demo/lstm data.test_sorties=[eolo-sim-09]
+    flexid-evaluate run=outputs/demo/ffnn predictions=mcap    # + predictions/<sortie>.mcap for Foxglove
 """
 from __future__ import annotations
 
@@ -30,6 +31,9 @@ def main(cfg: DictConfig) -> None:
     print(summary_table(evaluation.metrics))
     print(f"\none-step per channel:\n{channel_table(evaluation.metrics, 'one_step')}")
     print(f"\nreport: {paths['report.md']}\nmetrics: {paths['metrics.csv']}")
+    logs = [str(path) for name, path in paths.items() if name.startswith("predictions/")]
+    if logs:
+        print(f"predictions (open in Foxglove): {', '.join(logs)}")
     if cfg.tensorboard:
         print(f"TensorBoard: tensorboard --logdir {evaluation.run_dir / 'tensorboard'}")
 

@@ -308,7 +308,20 @@ def _record_bytes(record) -> bytes:
     return builder.end()
 
 
-def _write_mcap(stream, frame, by_topic, metadata, attachments, log_time, sequence, chunk_bytes):
+def write_topics(stream, frame: pd.DataFrame, by_topic: dict[str, list[str]], metadata: dict, fs_hz: float,
+                 start_time_ns: int = 0, field_names: dict[str, str] | None = None) -> None:
+    """``frame``'s columns as MCAP topics in this module's layout (one message per row and topic,
+    protobuf double fields), for files other than sortie files (an evaluation's predictions):
+    ``by_topic`` topic -> frame columns; ``field_names`` column -> protobuf field name where they
+    differ (two topics may each hold a ``q_dps``)."""
+    time_s = frame.index.to_numpy(dtype=np.float64)
+    log_time = start_time_ns + np.rint(time_s * 1e9).astype(np.int64)
+    _write_mcap(stream, frame, by_topic, metadata, {}, log_time, _sequence_numbers(time_s, fs_hz), CHUNK_BYTES,
+                field_names or {})
+
+
+def _write_mcap(stream, frame, by_topic, metadata, attachments, log_time, sequence, chunk_bytes, field_names=None):
+    field_names = field_names or {}
     out = _Counter(stream)
     out.write(MAGIC)
     out.write(_record_bytes(Header(profile="", library=f"flexid {FORMAT_VERSION}")))
@@ -316,7 +329,7 @@ def _write_mcap(stream, frame, by_topic, metadata, attachments, log_time, sequen
     topics = list(by_topic)
     schemas, channels, layouts = [], [], []
     for i, topic in enumerate(topics, start=1):
-        proto = _file_descriptor(topic, by_topic[topic])
+        proto = _file_descriptor(topic, [field_names.get(c, c) for c in by_topic[topic]])
         data = descriptor_pb2.FileDescriptorSet(file=[proto]).SerializeToString()
         schemas.append(Schema(id=i, name=f"{PROTO_PACKAGE}.{_message_name(topic)}", encoding="protobuf", data=data))
         channels.append(Channel(id=i, schema_id=i, topic=topic, message_encoding="protobuf", metadata={}))

@@ -65,6 +65,7 @@ class HeldOutSortie:
     noise_sigma: np.ndarray  # (n_outputs,), NaN where the sortie does not say
     seen_in: str | None  # "train" or "validation" when the run saw this sortie
     maneuvers: list[tuple[str, float, float]] = field(default_factory=list)  # (kind, start_s, stop_s)
+    start_time_ns: int = 0  # the sortie's own clock at time_s = 0 (epoch or boot)
 
 
 @dataclass
@@ -89,6 +90,9 @@ class Evaluation:
     free_run_mode: str = "wing-aided"  # ChannelSet.free_run_mode of the run's channel set
     measured_responses: tuple[str, ...] = ()  # non-control inputs free-run keeps measured
     scored: tuple[str, ...] = ()  # the outputs every mean is over (empty: all)
+    # (mode, sortie) -> (time_s, measured, the network's predictions) on every scored row of the
+    # one-step and whole-segment modes; kept only for a predictions log (predictions=mcap)
+    series: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
 
 
 # ---- the run ---------------------------------------------------------------------------------------
@@ -224,7 +228,8 @@ def _load_sortie(sortie_id: str, data_dir: Path, manifest: dict, channels: Chann
     return HeldOutSortie(sortie_id, path, np.asarray(sortie.time_s), rows.float().contiguous(),
                          sortie.frame[list(channels.outputs)].to_numpy(dtype=np.float64),
                          [tuple(s) for s in sortie.segments],
-                         noise_sigma(sortie.metadata, channels.outputs), seen_in, maneuvers_of(sortie.metadata))
+                         noise_sigma(sortie.metadata, channels.outputs), seen_in, maneuvers_of(sortie.metadata),
+                         int(sortie.metadata.get("start_time_ns", 0)))
 
 
 def training_data(run_data: dict, data_dir: Path, module: IdentificationModule) -> SortieDataModule:
@@ -477,7 +482,13 @@ def _horizon_rows(trajectories: dict[str, np.ndarray], measured: np.ndarray, sca
 
 # ---- the whole evaluation ------------------------------------------------------------------------------------
 
+PREDICTION_LOGS = ("mcap",)  # predictions=...: flexid.evaluation.predictions_log
+
+
 def evaluate(cfg: DictConfig) -> Evaluation:
+    if cfg.get("predictions") is not None and cfg.predictions not in PREDICTION_LOGS:
+        raise ConfigError(f"predictions must be null or one of {list(PREDICTION_LOGS)} (a log of the predictions beside "
+                          f"the measurements, per held-out sortie), got {cfg.predictions!r}")
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     checkpoint, run_dir = resolve_checkpoint(cfg.run, cfg.checkpoint)
@@ -581,7 +592,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
                                               horizon, feedback, longest, notes)
     for predictor in predictors.values():
         column_major(predictor)
-    metric_rows, horizon_rows, maneuver_rows, traces = [], [], [], {}
+    metric_rows, horizon_rows, maneuver_rows, traces, series = [], [], [], {}, {}
     bar = progress(desc=f"evaluating on {len(sorties)} sorties", total=len(plans[0]) * len(predictors),
                    unit="prediction")
     for mode in plans[0]:
@@ -625,6 +636,8 @@ def evaluate(cfg: DictConfig) -> Evaluation:
                 pooled["predicted"][name].append(values)
             if mode in ("one_step", "free_run_segment"):
                 traces[mode, sortie.id] = _trace(sortie, time_s, measured, predicted)
+                if cfg.get("predictions"):
+                    series[mode, sortie.id] = (time_s, measured, predicted["network"])
         keys = {"mode": mode, "sortie": "all", "held_out": all(s.seen_in is None for s in sorties)}
         counts = [len(m) for m in pooled["measured"]]
         all_measured = np.concatenate(pooled["measured"])
@@ -652,7 +665,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     return Evaluation(run_dir, checkpoint, run_name, model_name, window, outputs, wrapping, fs_hz,
                       info["config"]["channels"], sorties, metrics, horizon_frame,
                       pd.DataFrame(maneuver_rows, columns=MANEUVER_COLUMNS), traces, notes, channels.free_run_mode,
-                      channels.measured_responses, channels.scored)
+                      channels.measured_responses, channels.scored, series)
 
 
 def _trace(sortie: HeldOutSortie, time_s, measured, predicted) -> dict[str, Any]:

@@ -9,6 +9,8 @@
 - ``report.md``: model against baselines, overall and per sortie.
 - ``figures/``: per sortie, predicted (red) against measured (blue) one-step and in free-run over
   the longest segment, and the error against free-run horizon.
+- ``predictions/<sortie>.mcap`` (``predictions=mcap``): the predictions beside the measurements,
+  for Foxglove (:mod:`flexid.evaluation.predictions_log`).
 
 The files are one set (:class:`flexid.atomic.FileSet`): each is written whole under a hidden
 staging folder, then all are renamed into place, so an evaluation interrupted or stopped by a
@@ -30,6 +32,7 @@ from flexid.data.channels import ChannelSet
 from flexid.evaluation.evaluate import Evaluation
 from flexid.evaluation.figures import PREDICTOR_LABELS as LABELS
 from flexid.evaluation.figures import horizon_figure
+from flexid.evaluation.predictions_log import predictions_mcap
 from flexid.training.figures import prediction_figure
 
 
@@ -208,6 +211,10 @@ def write_outputs(evaluation: Evaluation, out_dir: Path, channels: ChannelSet, d
             buffer = io.BytesIO()
             fig.savefig(buffer, format="png", dpi=110)
             paths[name] = files.write(f"figures/{name}.png", buffer.getvalue())
+        for sortie in e.sorties:  # predictions=mcap: kept only then
+            if ("one_step", sortie.id) in e.series:
+                paths[f"predictions/{sortie.id}.mcap"] = files.write(f"predictions/{sortie.id}.mcap",
+                                                                     predictions_mcap(e, sortie, channels))
     if tensorboard:
         write_tensorboard(e, drawn, markdown)
     return paths
