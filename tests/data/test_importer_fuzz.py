@@ -55,6 +55,7 @@ from flexid.data.importer import (
 )
 from flexid.data.sortie_file import read_sortie
 from flexid.errors import FlexidError
+from tests.helpers.fuzz import REFUSED, refused_or
 
 EOLO = load_channel_set("eolo")
 GROUPS = ["air_data", "inertial"]
@@ -215,18 +216,12 @@ def check_import(case: Case, folder: Path, outcomes: Counter) -> None:
     label = f"{case.fmt} log, {case.what}" + (f", --rate {case.rate_hz}" if case.rate_hz else "")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        try:
-            if case.to_file:
-                out, sortie = import_to_file(log, MAPPING, out=folder / "out.mcap", rate_hz=case.rate_hz,
-                                             overwrite=True)
-            else:
-                sortie = import_log(log, MAPPING, rate_hz=case.rate_hz)
-        except FlexidError as err:
-            assert str(log) in str(err), f"{label}: the error does not name the file: {err}"
-            outcomes["refused"] += 1
+        out = folder / "out.mcap"
+        sortie = refused_or((lambda: import_to_file(log, MAPPING, out=out, rate_hz=case.rate_hz, overwrite=True)[1])
+                            if case.to_file else (lambda: import_log(log, MAPPING, rate_hz=case.rate_hz)),
+                            log, label, outcomes, "the importer")
+        if sortie is REFUSED:
             return
-        except Exception as err:  # noqa: BLE001 - what the test is for
-            raise AssertionError(f"{label}: {type(err).__name__} escaped the importer: {err}") from err
     assert_sane(sortie, label)
     if case.to_file:
         with warnings.catch_warnings():

@@ -38,6 +38,7 @@ from hypothesis import strategies as st
 from flexid.errors import FlexidError
 from flexid.training.run import load_checkpoint
 from tests.helpers.campaign import train_tiny_run, write_tiny_campaign
+from tests.helpers.fuzz import REFUSED, refused_or
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning", "ignore::UserWarning:lightning.*")
 
@@ -167,14 +168,9 @@ def check_checkpoint(data: bytes, what: str, folder: Path, windows, original, ou
     label = f"checkpoint {what}"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        try:
-            module = load_checkpoint(path)
-        except FlexidError as err:
-            assert str(path) in str(err), f"{label}: the error does not name the file: {err}"
-            outcomes["refused"] += 1
+        module = refused_or(lambda: load_checkpoint(path), path, label, outcomes, "load_checkpoint")
+        if module is REFUSED:
             return
-        except Exception as err:  # noqa: BLE001 - what the test is for
-            raise AssertionError(f"{label}: {type(err).__name__} escaped load_checkpoint: {err}") from err
         try:
             prediction = module.predict_physical(windows)
         except Exception as err:  # noqa: BLE001
