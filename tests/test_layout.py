@@ -20,7 +20,8 @@ MAY_IMPORT = {
     "evaluation": {"shared", "data", "models", "training"},
     "online": {"shared", "data", "models", "training", "evaluation"},
     "aero": {"shared", "data", "models", "training", "evaluation"},
-    "cli": {"shared", "data", "simulator", "models", "training", "evaluation", "online", "aero"},
+    "export": {"shared", "data", "models", "training"},
+    "cli": {"shared", "data", "simulator", "models", "training", "evaluation", "online", "aero", "export"},
 }
 
 

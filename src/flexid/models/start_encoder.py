@@ -69,7 +69,8 @@ class StartEncoder(nn.Module):
 
     def _corrected(self, recent: torch.Tensor, correction: torch.Tensor) -> torch.Tensor:
         """``recent`` rows with ``correction`` ``(batch, rows · states)`` added to their states."""
-        return recent.index_add(2, self.state_features, correction.view(len(recent), self.rows, -1))
+        # shape[0], not len(): a traced graph (flexid-export) keeps the batch size a variable
+        return recent.index_add(2, self.state_features, correction.view(recent.shape[0], self.rows, -1))
 
     def shift(self, encoded_last: torch.Tensor, measured_last: torch.Tensor) -> torch.Tensor:
         """The encoded last row's offset from the measured one, in the targets' normalised units."""
