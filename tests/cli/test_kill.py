@@ -41,10 +41,8 @@ def long_log(tmp_path_factory):
 
 
 def _import(folder: Path, out: Path) -> subprocess.Popen:
-    return subprocess.Popen([str(BIN / "flexid-data"), "import", str(folder / "flight.csv"), "--mapping",
-                             str(folder / "map.yaml"), "--out", str(out), "--force"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-                            env={"OMP_NUM_THREADS": "1", "PATH": str(BIN)})
+    return _start("flexid-data", "import", str(folder / "flight.csv"), "--mapping", str(folder / "map.yaml"),
+                  "--out", str(out), "--force", cwd=folder)
 
 
 def test_an_import_killed_at_any_moment_leaves_no_half_file_and_reruns(long_log, tmp_path):

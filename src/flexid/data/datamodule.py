@@ -162,6 +162,12 @@ class _ConcatenatedRows:
         return torch.from_numpy(x), torch.from_numpy(self.y_by_end[starts + self.last])
 
 
+def _file_stamp(path: Path) -> dict:
+    """What says a cached copy of a sortie file is stale: its resolved name, size and mtime."""
+    stat = path.stat()
+    return {"file": str(path.resolve()), "size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
+
+
 class _MappedRows:
     """A split left on disk: its sorties' rows joined in one memory map (:meth:`SortieDataModule._join`),
     gathered and normalised per batch."""
@@ -507,8 +513,7 @@ class SortieDataModule(L.LightningDataModule):
         """Open (building it first if missing or stale) one sortie's cache as memory maps."""
         folder = self._cache_folder()
         info_path = folder / f"{sortie_id}.json"
-        stat = path.stat()
-        source = {"file": str(path.resolve()), "size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
+        source = _file_stamp(path)
         info = json.loads(info_path.read_text()) if info_path.is_file() else None
         if info is None or info["source"] != source:
             arrays = self._read(sortie_id, path)
@@ -528,8 +533,7 @@ class SortieDataModule(L.LightningDataModule):
         per-sortie maps are let go and a page of the data is resident once, not twice. Written
         with plain writes, not a writable map, so building it keeps nothing resident either."""
         folder = self._cache_folder()
-        sources = [[s.id, str(Path(s.path).resolve()), Path(s.path).stat().st_size, Path(s.path).stat().st_mtime_ns]
-                   for s in sorties]
+        sources = [[s.id, _file_stamp(Path(s.path))] for s in sorties]
         key = hashlib.sha1(json.dumps(sources).encode()).hexdigest()[:12]
         stem = folder / JOINED_FOLDER / f"{split}-{key}"
         info_path = Path(f"{stem}.json")
