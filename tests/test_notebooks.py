@@ -11,7 +11,8 @@ import pytest
 from ipykernel.kernelspec import write_kernel_spec
 from nbclient import NotebookClient
 
-from tests.helpers.campaign import FS_HZ, TINY_LAYOUT, train_tiny_run, write_tiny_campaign
+from tests.helpers.campaign import FS_HZ, TINY_LAYOUT, write_tiny_campaign
+from tests.helpers.training import train_tiny_run
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning")
 

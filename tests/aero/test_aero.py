@@ -379,7 +379,7 @@ def test_flexid_evaluate_sends_a_coefficient_run_to_flexid_derivatives(coefficie
 
 
 def test_flexid_derivatives_refuses_a_run_of_another_task(flown_campaign, tmp_path):
-    from tests.helpers.campaign import train_tiny_run
+    from tests.helpers.training import train_tiny_run
 
     run = train_tiny_run(flown_campaign, tmp_path / "dynamics", "channels=rigid")
     result = _run("flexid-derivatives", str(run), cwd=tmp_path)

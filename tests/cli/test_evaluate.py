@@ -15,7 +15,8 @@ import torch
 
 from flexid.cli.evaluate import main
 from flexid.training.run import FLEXID_VERSION
-from tests.helpers.campaign import train_tiny_run, write_tiny_campaign
+from tests.helpers.campaign import write_tiny_campaign
+from tests.helpers.training import train_tiny_run
 from tests.helpers.cli import one_line_error
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning", "ignore::UserWarning:lightning.*")

@@ -18,7 +18,8 @@ import pytest
 from flexid.data.sortie import Sortie
 from flexid.data.sortie_file import read_sortie, write_sortie
 from flexid.errors import FlexidError
-from tests.helpers.campaign import train_tiny_run, write_tiny_campaign
+from tests.helpers.campaign import write_tiny_campaign
+from tests.helpers.training import train_tiny_run
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning")
 

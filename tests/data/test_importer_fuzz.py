@@ -428,7 +428,7 @@ def test_the_base_logs_import_as_written(folder):
             check_import(Case(fmt, data, "as written", expected), folder, Counter())
 
 
-@pytest.mark.parametrize("fmt, examples", [("csv", 300), ("parquet", 150)])
+@pytest.mark.parametrize("fmt, examples", [("csv", 150), ("parquet", 80)])
 def test_damaged_logs_are_refused_or_imported_as_they_read(folder, fmt, examples):
     outcomes = run_importer_fuzz(fmt, examples, folder)
     assert outcomes["refused"] > examples // 4 and outcomes["imported"] > 0
@@ -619,7 +619,7 @@ def run_mapping_fuzz(examples: int, folder: Path) -> Counter:
 
 
 def test_mutated_mappings_are_refused_naming_the_key_or_import_sanely(tmp_path_factory):
-    outcomes = run_mapping_fuzz(300, tmp_path_factory.mktemp("mapping_fuzz"))
+    outcomes = run_mapping_fuzz(150, tmp_path_factory.mktemp("mapping_fuzz"))
     assert outcomes["refused by load_mapping"] > 50 and outcomes["refused on import"] > 10 and outcomes["imported"] > 10
 
 

@@ -18,8 +18,8 @@ from flexid.data.channels import load_channel_set
 from flexid.errors import ConfigError
 from flexid.evaluation.evaluate import (METRIC_COLUMNS, LeakWarning, evaluate, extrapolated_inputs, near_copies,
                                        one_step_noise_floor)
-from tests.helpers.campaign import (TINY_LAYOUT, TINY_SPLIT, random_walk_frame, train_tiny_run, write_campaign,
-                                    write_tiny_campaign)
+from tests.helpers.campaign import TINY_LAYOUT, TINY_SPLIT, random_walk_frame, write_campaign, write_tiny_campaign
+from tests.helpers.training import train_tiny_run
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning", "ignore::UserWarning:lightning.*")
 

@@ -62,20 +62,6 @@ def write_tiny_campaign(folder: Path, tones: dict[str, dict[str, tuple[float, fl
     return write_campaign(folder, frames, TINY_SPLIT, metadata={"noise_sigma": {n: 0.5 for n in channels.outputs}})
 
 
-def train_tiny_run(campaign: Path, run_dir: Path, *overrides: str) -> Path:
-    """A few steps of ``flexid-train debug=fast`` on ``campaign`` in a subprocess, as users run it."""
-    import subprocess
-    import sys
-
-    bin_dir = Path(sys.executable).parent
-    result = subprocess.run(
-        [str(bin_dir / "flexid-train"), "debug=fast", f"data.data_dir={campaign}", "data.batch_size=32",
-         "trainer.enable_progress_bar=false", "plot_seconds=1.0", f"hydra.run.dir={run_dir}", *overrides],
-        capture_output=True, text=True, timeout=300, env={"OMP_NUM_THREADS": "1", "PATH": str(bin_dir)})
-    assert result.returncode == 0, result.stderr[-3000:]
-    return run_dir
-
-
 # A linear system for tests that need a known best predictor: every output but heading follows
 # y(t+1) = a·y(t) + b·u(t) + e(t+1), u one of the five controls (white, unit variance) and e white
 # of σ NOISE; heading random-walks as in random_walk_frame; every other channel is white.

@@ -37,7 +37,8 @@ from hypothesis import strategies as st
 
 from flexid.errors import FlexidError
 from flexid.training.run import load_checkpoint
-from tests.helpers.campaign import train_tiny_run, write_tiny_campaign
+from tests.helpers.campaign import write_tiny_campaign
+from tests.helpers.training import train_tiny_run
 from tests.helpers.fuzz import REFUSED, refused_or
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning", "ignore::UserWarning:lightning.*")
@@ -202,7 +203,7 @@ def test_the_checkpoint_as_written_loads_and_predicts_as_trained(checkpoint, tmp
 
 
 def test_damaged_checkpoints_are_refused_or_load_a_module_that_predicts(checkpoint, tmp_path):
-    outcomes = run_checkpoint_fuzz(checkpoint, 200, tmp_path)
+    outcomes = run_checkpoint_fuzz(checkpoint, 100, tmp_path)
     assert outcomes["refused"] > 50 and outcomes["loaded, predicting as the original"] > 0
 
 

@@ -1,6 +1,6 @@
 """Training end to end: every config composes, every model trains, checkpoints reload exactly,
-runs resume and repeat, bad settings fail plainly, sweeps and DDP work, run folders hold what
-they should.
+runs resume and repeat, bad settings fail plainly, multiruns and DDP work, run folders hold what
+they should (Optuna sweeps: test_sweep.py).
 
 One tiny synthetic campaign (four sorties of a few hundred random-walk samples) serves the whole
 module. In-process runs compose the config as ``flexid-train`` would and call ``train(cfg)``;
@@ -9,7 +9,6 @@ it in a subprocess.
 """
 from __future__ import annotations
 
-import copy
 import json
 import logging
 import os
@@ -25,7 +24,7 @@ import torch
 from torch import nn
 from hydra import compose, initialize_config_module
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf, open_dict, read_write
+from omegaconf import OmegaConf
 
 import flexid.training.run
 from flexid.config import CONFIG_MODULE
@@ -34,6 +33,7 @@ from flexid.evaluation.metrics import errors
 from flexid.training.run import load_checkpoint, train
 from tests.helpers.campaign import random_walk_frame, write_campaign
 from tests.helpers.cli import one_line_error
+from tests.helpers.training import QUICK, compose_run
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning", "ignore::UserWarning:lightning.*")
 
@@ -51,7 +51,6 @@ LAYOUT = {
 SPLIT = {"train": ["tr1", "tr2"], "validation": ["va1"], "test": ["te1"]}
 LONGEST_SEGMENT = 400
 # Small batches, no progress bar: a run of seconds whose epoch still has tens of steps.
-QUICK = ["data.batch_size=32", "trainer.enable_progress_bar=false", "plot_seconds=1.0"]
 MODELS = sorted(p.stem for p in (CONF / "model").glob("*.yaml"))
 
 
@@ -77,20 +76,6 @@ def process_state():
     torch.set_num_threads(threads)
     torch.use_deterministic_algorithms(deterministic)
     root.handlers[:], root.level = handlers, level
-
-
-def compose_run(run_dir: Path, overrides: list[str]) -> DictConfig:
-    """The task config ``flexid-train`` would hand to ``train`` for these overrides, with Hydra's
-    run-time config set (run folder = ``run_dir``), as Hydra's own ``run_job`` does."""
-    with initialize_config_module(CONFIG_MODULE, version_base="1.3"):
-        cfg = compose("train", overrides=[f"hydra.run.dir={run_dir}", *overrides], return_hydra_config=True)
-    with open_dict(cfg):
-        cfg.hydra.runtime.output_dir = str(run_dir)
-    HydraConfig.instance().set_config(cfg)
-    task = copy.deepcopy(cfg)
-    with read_write(task), open_dict(task):
-        del task["hydra"]
-    return task
 
 
 def train_in_process(run_dir: Path, campaign: Path, *overrides: str):
@@ -157,7 +142,7 @@ def test_every_config_composes(choice):
     assert cfg.data.window >= 1 and cfg.optimized_metric.startswith("val/")
     if choice.startswith("hparams_search="):
         sweeper = cfg.hydra.sweeper
-        assert "OptunaSweeper" in sweeper._target_ and sweeper.direction == "minimize"
+        assert "OptunaSweeper" in sweeper._target_ and sweeper.direction.name == "minimize"
         assert sweeper.sampler.seed is not None and sweeper.params
         assert cfg.hydra.mode.name == "MULTIRUN"
 
@@ -732,44 +717,6 @@ def test_a_run_folder_holds_its_config_checkpoints_and_tensorboard(multirun, job
     # All three, or the HPARAMS tab drops the run (start info: its values; end info: it finished).
     assert {"_hparams_/experiment", "_hparams_/session_start_info", "_hparams_/session_end_info"} <= set(hparams)
     assert b"hparams/val/rmse_norm/mean" in hparams["_hparams_/experiment"]
-
-
-def test_a_sweep_without_the_sweep_extra_says_how_to_install_it(tmp_path, monkeypatch, capsys):
-    """hydra-optuna-sweeper is the optional 'sweep' extra; without it flexid-train names the
-    extra instead of Hydra's "Could not find 'hydra/sweeper/optuna'". A run that asks for no
-    sweep never looks for it."""
-    import importlib.util
-
-    from flexid.cli import train as cli
-
-    real = importlib.util.find_spec
-    looked = []
-    monkeypatch.setattr(importlib.util, "find_spec",
-                        lambda name, *a: looked.append(name) if name == cli.SWEEPER_PLUGIN else real(name, *a))
-    error = one_line_error(cli.main, ["flexid-train", "hparams_search=optuna_lstm", f"hydra.run.dir={tmp_path}"],
-                           monkeypatch, capsys)
-    assert "hparams_search=optuna_lstm needs Hydra's Optuna sweeper" in error and "'.[sweep]'" in error
-    assert looked == [cli.SWEEPER_PLUGIN] and not any(tmp_path.iterdir())
-    monkeypatch.setattr(sys, "argv", ["flexid-train", "seed=3", "--cfg", "job"])
-    cli.main()  # prints the composed config: no sweep asked for, so the extra is not looked for
-    assert looked == [cli.SWEEPER_PLUGIN]
-
-
-@pytest.mark.slow  # ~10 s; the multirun above covers -m, test_every_config_composes the sweeper's config
-def test_the_optuna_sweep_runs_its_trials_and_writes_the_result(campaign, tmp_path):
-    sweep_dir = tmp_path / "sweep"
-    result = flexid_train(tmp_path, "hparams_search=optuna", "hydra.sweeper.n_trials=2", "debug=fast",
-                          *data_args(campaign), f"hydra.sweep.dir={sweep_dir}")
-    assert result.returncode == 0, result.stderr[-3000:]
-    trials = sorted(p.name for p in sweep_dir.iterdir() if p.is_dir())
-    assert trials == ["0", "1"]
-    assert all((sweep_dir / t / "checkpoints" / "last.ckpt").is_file() for t in trials)
-    best = OmegaConf.load(sweep_dir / "optimization_results.yaml")
-    assert best.name == "optuna" and np.isfinite(best.best_value)
-    # data.batch_size is in the search space, but fixed on this command line: Optuna leaves it alone.
-    assert set(best.best_params) == {"model.hidden_sizes", "optim.optimizer.lr"}
-    tried = [OmegaConf.load(sweep_dir / t / ".hydra" / "overrides.yaml") for t in trials]
-    assert all(any(o.startswith("optim.optimizer.lr=") for o in overrides) for overrides in tried)
 
 
 # ---- DDP ---------------------------------------------------------------------------------------------

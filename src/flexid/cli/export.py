@@ -1,9 +1,10 @@
 """``flexid-export``: a trained run as a graph other tools run.
 
-    flexid-export RUN [--format onnx] [--checkpoint best|last] [--out DIR]
+    flexid-export RUN [--format onnx] [--checkpoint best|last] [--dtype float32|float64] [--out DIR]
 
-Writes ``<run>/export/model.onnx`` and ``model.json`` (flexid.export.onnx). Bad input prints one
-line and exits 2.
+Writes ``<run>/export/``: ``model.onnx`` (a window model) or ``init.onnx`` and ``step.onnx`` (a
+model with a state: LSTM, SUBNET, a start encoder), and ``model.json`` (flexid.export.onnx). Bad
+input prints one line and exits 2.
 """
 from __future__ import annotations
 
@@ -22,6 +23,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--format", choices=["onnx"], default="onnx")
     parser.add_argument("--checkpoint", choices=["best", "last"], default="best",
                         help="in a run folder: the best epoch's checkpoint (default) or the last")
+    parser.add_argument("--dtype", choices=["float32", "float64"], default="float32",
+                        help="the graphs' arithmetic (default float32, as trained; float64 follows flexid's own "
+                             "free-run beyond float32 rounding)")
     parser.add_argument("--out", metavar="DIR", help="output folder (default: <run>/export)")
     return parser
 
@@ -37,8 +41,10 @@ def main(argv: list[str] | None = None) -> int:
     checkpoint, run_dir = resolve_checkpoint(args.run, args.checkpoint)
     module = load_checkpoint(checkpoint)
     channels = ChannelSet.from_config(module.hparams["run_info"]["config"]["channels"])
-    paths = export_onnx(module, channels, checkpoint, Path(args.out) if args.out else run_dir / "export")
-    print(f"{checkpoint} -> {paths['model.onnx']} (window of {len(channels.inputs)} input channels -> "
+    paths = export_onnx(module, channels, checkpoint, Path(args.out) if args.out else run_dir / "export", args.dtype)
+    graphs = ", ".join(str(path) for name, path in paths.items() if name.endswith(".onnx"))
+    kind = "window" if "model.onnx" in paths else "initialiser and step"
+    print(f"{checkpoint} -> {graphs} ({kind} graphs: {len(channels.inputs)} input channels -> "
           f"{len(channels.outputs)} outputs, physical units) and {paths['model.json']}")
     return 0
 

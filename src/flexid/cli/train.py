@@ -14,7 +14,7 @@ from omegaconf import DictConfig
 
 from flexid.cli import exit_on_flexid_error
 
-SWEEPER_PLUGIN = "hydra_plugins.hydra_optuna_sweeper"  # the 'sweep' extra: hydra-optuna-sweeper
+SWEEP_LIBRARY = "optuna"  # the 'sweep' extra; the sweeper itself ships with flexid (hydra_plugins/)
 
 
 @hydra.main(config_path="pkg://flexid.conf", config_name="train", version_base="1.3")
@@ -30,13 +30,13 @@ def _train(cfg: DictConfig) -> float | None:
 
 
 def main() -> float | None:
-    """``hparams_search=...`` runs Hydra's Optuna sweeper, an optional extra (it holds Optuna
-    below 3 and brings alembic and SQLAlchemy): without it, say how to install it, where Hydra
-    would only report that it cannot find 'hydra/sweeper/optuna'."""
+    """``hparams_search=...`` runs flexid's Optuna sweeper, which needs Optuna, an optional extra
+    (it brings alembic and SQLAlchemy): without it, say how to install it, where Hydra would fail
+    on an import deep inside the sweeper."""
     asked = [a for a in sys.argv[1:] if a.split("=", 1)[0].lstrip("+~") in ("hparams_search", "hydra/sweeper")
              and a.split("=", 1)[-1] not in ("null", "basic")]
-    if asked and importlib.util.find_spec(SWEEPER_PLUGIN) is None:
-        print(f"flexid-train: error: {asked[0]} needs Hydra's Optuna sweeper, flexid's 'sweep' extra: "
+    if asked and importlib.util.find_spec(SWEEP_LIBRARY) is None:
+        print(f"flexid-train: error: {asked[0]} needs Optuna, flexid's 'sweep' extra: "
               "pip install -c constraints.txt -e '.[sweep]'", file=sys.stderr)
         sys.exit(2)
     return _train()

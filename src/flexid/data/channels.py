@@ -178,7 +178,7 @@ class ChannelSet:
     def target_names(self) -> tuple[str, ...]:
         return self._expand(self.outputs, self._by_name)
 
-    def _matrix(self, frame: pd.DataFrame, names) -> np.ndarray:
+    def _matrix(self, frame: pd.DataFrame, names, dtype=np.float32) -> np.ndarray:
         missing = [n for n in names if n not in frame.columns]
         if missing:
             raise ChannelError(f"channel set '{self.name}' needs channels the frame lacks: {missing}")
@@ -190,11 +190,12 @@ class ChannelSet:
                 columns += [np.sin(radians), np.cos(radians)]
             else:
                 columns.append(values)
-        return np.stack(columns, axis=1).astype(np.float32)
+        return np.stack(columns, axis=1).astype(dtype)
 
-    def features(self, frame: pd.DataFrame) -> np.ndarray:
-        """Frame → (samples, len(feature_names)) float32, wrapping channels as (sin, cos)."""
-        return self._matrix(frame, self.inputs)
+    def features(self, frame: pd.DataFrame, dtype=np.float32) -> np.ndarray:
+        """Frame → (samples, len(feature_names)) float32 (or ``dtype``: flexid-export's float64
+        graphs are checked against float64 features), wrapping channels as (sin, cos)."""
+        return self._matrix(frame, self.inputs, dtype)
 
     def targets(self, frame: pd.DataFrame) -> np.ndarray:
         """Frame → (samples, len(target_names)) float32, wrapping channels as (sin, cos)."""

@@ -31,6 +31,7 @@ from flexid.training.checkpoint_io import AtomicCheckpointIO
 from flexid.training.figures import PredictionFigureCallback
 from flexid.training.levenberg_marquardt import too_large
 from flexid.training.module import IdentificationModule
+from flexid.training.pruning import trial_pruning
 from flexid.training.rollout import SequenceLoss, SimulationLoss, is_recurrent
 from flexid.training.run_lock import RunFolderLock
 
@@ -246,8 +247,14 @@ def _train(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
     callbacks.append(PredictionFigureCallback(datamodule, seconds=cfg.plot_seconds))
     best_metrics = BestValidationMetrics(cfg.optimized_metric)
     callbacks.append(best_metrics)
+    pruning = trial_pruning(cfg.optimized_metric)  # None unless the run is a trial of a sweep that prunes
+    if pruning is not None:
+        callbacks.append(pruning)
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values()]
     trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers, plugins=[AtomicCheckpointIO()])
+    if pruning is not None and trainer.world_size > 1:
+        raise ConfigError(f"hydra.sweeper.pruner stops a trial from one process's validation metric, but this trial "
+                          f"trains on {trainer.world_size} processes: set hydra.sweeper.pruner=null to sweep with DDP")
     for logger in loggers:
         experiment = getattr(logger, "experiment", None)
         if trainer.is_global_zero and hasattr(experiment, "add_text"):
