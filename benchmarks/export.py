@@ -14,8 +14,9 @@ Parity: ``--trajectories`` 5-s free-runs started evenly over the held-out sortie
 segments, all at once (the graphs take a batch), against flexid's free-run of the same starts
 (an LSTM with its state carried, as the step graph has it); the largest difference over every
 step and output, relative to that output's largest magnitude (one step ahead the tests hold
-1e-5; fed back in float32 the rounding grows), beside the same gap between flexid's own
-free-runs in float32 and float64: float32 rounding alone. Nothing is asserted; times swing
+1e-5; fed back in float32 the rounding grows): the float32 graphs against flexid in float32, the
+float64 ones (``--dtype float64``) against flexid in float64, and flexid's own float32 free-run
+against its float64 one (float32 rounding alone). Nothing is asserted; times swing
 with load.
 """
 from __future__ import annotations
@@ -70,6 +71,7 @@ class Exported:
 
     def __init__(self, folder: Path):
         self.sidecar = json.loads((folder / "model.json").read_text())
+        self.dtype = np.dtype(self.sidecar["dtype"])
         graphs = self.sidecar["graphs"]
         self.sessions = {role: session(folder / g["file"]) for role, g in graphs.items()}
         self.state_names = [s["name"] for s in self.sidecar["state"]]
@@ -93,7 +95,7 @@ class Exported:
     def free_run(self, logged: np.ndarray, steps: int) -> np.ndarray:
         """``logged`` ``(batch, window + steps - 1, inputs)``: the measured window, then the rows
         whose controls drive each step. Returns ``(batch, steps, outputs)``."""
-        window = self.sidecar["window_rows"]
+        window, logged = self.sidecar["window_rows"], logged.astype(self.dtype)
         out = self.start(logged[:, :window])
         predicted = [out]
         for k in range(1, steps):
@@ -106,7 +108,7 @@ class Exported:
 
 
 def latency_ms(exported: Exported, logged: np.ndarray, steps: int) -> np.ndarray:
-    window = exported.sidecar["window_rows"]
+    window, logged = exported.sidecar["window_rows"], logged.astype(exported.dtype)
     exported.start(logged[None, :window])
     times = []
     for k in range(steps + 100):
@@ -138,15 +140,14 @@ def held_out(module, campaign: Path, seconds: float, trajectories: int):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             sortie = read_sortie(campaign / f"{sortie_id}.mcap")
-        logged = sortie.frame[list(channels.inputs)].to_numpy(dtype=np.float32)
-        with torch.no_grad():
-            rows = module.normalizer.normalize_inputs(torch.from_numpy(channels.features(sortie.frame)))
+        logged = sortie.frame[list(channels.inputs)].to_numpy(dtype=np.float64)
         fits = np.concatenate([np.arange(a, b - window - steps + 1) for a, b in sortie.segments if b - a >= window + steps])
         starts = fits[np.linspace(0, len(fits) - 1, per_sortie).round().astype(np.int64)]
         spans.append(logged[starts[:, None] + np.arange(window + steps - 1)])
-        for module_, rows_, out in ((module, rows, expected), (in_float64, rows.double(), exact)):
+        for module_, dtype, out in ((module, "float32", expected), (in_float64, "float64", exact)):
             with torch.no_grad():
-                out.append(free_run(stream(module_.model), rows_, starts, steps, window,
+                rows = module_.normalizer.normalize_inputs(torch.from_numpy(channels.features(sortie.frame, dtype)))
+                out.append(free_run(stream(module_.model), rows, starts, steps, window,
                                     Feedback.of(module_.normalizer, module_.wrapping)))
     return np.concatenate(spans), np.concatenate(expected), np.concatenate(exact), steps, logged
 
@@ -155,22 +156,25 @@ def measure(name: str, run: Path, campaign: Path, out: Path, steps: int, traject
     from flexid.cli.export import main as export
     from flexid.training.run import load_checkpoint
 
-    with contextlib.redirect_stdout(io.StringIO()):  # the command's line of paths
-        export([str(run), "--out", str(out)])
+    graphs = {}
+    for dtype in ("float32", "float64"):
+        with contextlib.redirect_stdout(io.StringIO()):  # the command's line of paths
+            export([str(run), "--dtype", dtype, "--out", str(out / dtype)])
+        graphs[dtype] = Exported(out / dtype)
     module = load_checkpoint(next((run / "checkpoints").glob("best-*.ckpt")))
-    exported = Exported(out)
     spans, expected, exact, free_run_steps, logged = held_out(module, campaign, seconds, trajectories)
-    predicted = exported.free_run(spans, free_run_steps)
-    heading = [o["name"] for o in exported.sidecar["outputs"]].index("psi_deg")
+    heading = [o["name"] for o in graphs["float32"].sidecar["outputs"]].index("psi_deg")
     scale = np.maximum(np.abs(expected).max(axis=(0, 1)), 1.0)
 
     def largest_relative(a, b):
         difference = np.abs(a - b)
         difference[..., heading] = np.abs((difference[..., heading] + 180.0) % 360.0 - 180.0)
         return float((difference / scale).max())
-    times = latency_ms(exported, logged, steps)
-    return {"family": name, "graph": exported.sidecar["kind"], "mean_ms": times.mean(),
-            "p99_ms": np.percentile(times, 99), "max_ms": times.max(), "parity": largest_relative(predicted, expected),
+    times = latency_ms(graphs["float32"], logged, steps)
+    return {"family": name, "graph": graphs["float32"].sidecar["kind"], "mean_ms": times.mean(),
+            "p99_ms": np.percentile(times, 99), "max_ms": times.max(),
+            "parity": largest_relative(graphs["float32"].free_run(spans, free_run_steps), expected),
+            "parity_float64": largest_relative(graphs["float64"].free_run(spans, free_run_steps), exact),
             "float32_rounding": largest_relative(expected, exact)}
 
 
@@ -188,11 +192,12 @@ def main() -> None:
         runs = ({run.name: run for run in args.runs} if args.runs else
                 {name: train_quickly(args.campaign, scratch / name, FAMILIES[name]) for name in args.families})
         print(f"| model | graph | step mean (ms) | p99 (ms) | max (ms) | of the {PERIOD_MS:g} ms period | "
-              f"5-s free-run parity | flexid float32 vs float64 |\n|---|---|---:|---:|---:|---:|---:|---:|")
+              f"5-s free-run parity, float32 | float64 (`--dtype float64`) | flexid float32 vs float64 |\n"
+              f"|---|---|---:|---:|---:|---:|---:|---:|---:|")
         for name, run in runs.items():
             r = measure(name, run, args.campaign, scratch / f"{name}-export", args.steps, args.trajectories)
             print(f"| {r['family']} | {r['graph']} | {r['mean_ms']:.3f} | {r['p99_ms']:.3f} | {r['max_ms']:.3f} | "
-                  f"{100 * r['mean_ms'] / PERIOD_MS:.1f} % | {r['parity']:.1e} | {r['float32_rounding']:.1e} |", flush=True)
+                  f"{100 * r['mean_ms'] / PERIOD_MS:.1f} % | {r['parity']:.1e} | {r['parity_float64']:.1e} | {r['float32_rounding']:.1e} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -204,11 +204,11 @@ def test_a_missing_run_is_one_line(tmp_path, capsys):
 
 @pytest.mark.parametrize("name", ["ffnn_skip", "lstm_start_encoder"])
 def test_the_export_benchmark_times_a_step_and_checks_its_free_run(runs, name, tmp_path):
-    """benchmarks/export.py's figures on a tiny run: a 1-s free-run of two trajectories at once
-    (the graphs' batch axis) within the tests' parity, and a step time per call."""
+    """benchmarks/export.py's figures on a tiny run: 1-s free-runs of two trajectories at once
+    (the graphs' batch axis), float32 and float64, within the tests' parity, and a step time."""
     from benchmarks import export as bench
 
     campaign, run_dirs = runs
     result = bench.measure(name, run_dirs[name], campaign, tmp_path, steps=50, trajectories=2, seconds=1.0)
-    assert result["graph"] == RUNS[name][0] and result["parity"] <= 1e-4
+    assert result["graph"] == RUNS[name][0] and result["parity"] <= 1e-4 and result["parity_float64"] <= 1e-10
     assert 0 < result["mean_ms"] <= result["p99_ms"] <= result["max_ms"]
