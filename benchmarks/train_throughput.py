@@ -2,6 +2,7 @@
 and of Lightning's loop; and the FFNN's arithmetic ceiling.
 
     .venv/bin/python benchmarks/train_throughput.py [--threads N] [--batch-sizes 256 1024]
+    .venv/bin/python benchmarks/train_throughput.py --threads 1 --flexid-train-only
 
 Networks: the FFNN of table 2 (window 1, 48 -> 75 -> 150 -> 14), the LSTM 2 x 200 at window 50
 (tanh, ``model=lstm``) and the study's linear-activation LSTM (``model=lstm_paper``). Data: a
@@ -18,8 +19,20 @@ Then the FFNN's ceiling: FLOPs per sample (2 * sum(in * out) forward, about as m
 the weight gradients and for the input gradients of all layers but the first)
 over the float32 matmul rate measured here, for one large ``torch.mm`` and for the FFNN's own
 layer shapes, and the full step's fraction of it. Last, the LSTM's loss targets per second
-trained window-to-one against sequence training (``loss=sequence``). Figures swing with machine load (torch's
-parallel kernels suffer most on a busy machine): compare figures from one run. Nothing asserted.
+trained window-to-one against sequence training (``loss=sequence``).
+
+``--flexid-train`` (or ``--flexid-train-only``): what a user waits for, ``flexid-train``'s own
+``train()`` on its composed config (the default callbacks, checkpoints and TensorBoard logger,
+the progress bar written to /dev/null; validation off: ``trainer.limit_val_batches=0``) on a
+synthetic campaign as long as the default one's training sorties (72 min: epochs of 421 steps
+at batch 1024, data/eolo_sim's 431), timed by a callback over 450 steps after a warm-up of 25,
+an epoch's end (its checkpoints, its metrics) included: the FFNN at ``data.batch_size=1024``
+against its layer-shape ceiling, and ``model=lstm loss=sequence`` (default batch 256) in loss
+targets per second against the LSTM's ceiling computed the same way (every matmul of its step,
+burn-in rows included, over the rate measured for those shapes). Without validation, the best
+checkpoint, early stopping and the plateau schedule watch training metrics. Figures swing with machine load (torch's parallel kernels suffer
+most on a busy machine; on two shared cores use ``--threads 1``): compare figures from one run.
+Nothing asserted.
 """
 from __future__ import annotations
 
@@ -100,8 +113,11 @@ def seconds_per_batch(run, n: int, warmup: int = 2) -> float:
 class _BatchClock(L.Callback):
     """Wall time from the start of batch ``warmup`` to the end of the last one."""
 
+    last: "_BatchClock | None" = None  # the clock a config built (flexid-train instantiates its callbacks)
+
     def __init__(self, warmup: int):
         self.warmup, self.start, self.end, self.timed = warmup, None, None, 0
+        _BatchClock.last = self
 
     def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
         if trainer.global_step == self.warmup:
@@ -166,15 +182,21 @@ def matmul_flops(m: int, k: int, n: int, seconds: float = 0.5) -> float:
     return 2.0 * m * k * n * calls / (time.perf_counter() - start)
 
 
-def ffnn_ceiling(batch_size: int, full_step_s: float, sizes=(48, 75, 150, 14)) -> None:
+def ffnn_flops(batch_size: int, sizes=(48, 75, 150, 14)) -> tuple[int, int, float]:
+    """The FFNN's FLOPs per sample, forward and forward + backward, and the float32 rate measured
+    now for its layer shapes at ``batch_size`` (the forward layers' combined rate)."""
     layers = list(zip(sizes[:-1], sizes[1:]))
     forward = 2 * sum(i * o for i, o in layers)
     # Backward: one matmul for each layer's weight gradient, one for its input gradient except the
     # first layer's (the data needs none, and autograd skips it).
     per_sample = 2 * forward + 2 * sum(i * o for i, o in layers[1:])
-    large = matmul_flops(2048, 2048, 2048)
     layer_s = sum(2.0 * batch_size * i * o / matmul_flops(batch_size, i, o, 0.2) for i, o in layers)
-    own = 2.0 * batch_size * sum(i * o for i, o in layers) / layer_s  # the forward layers' combined rate
+    return forward, per_sample, forward * batch_size / layer_s
+
+
+def ffnn_ceiling(batch_size: int, full_step_s: float, lightning_s: float) -> None:
+    large = matmul_flops(2048, 2048, 2048)
+    forward, per_sample, own = ffnn_flops(batch_size)
     achieved = batch_size / full_step_s
     print(f"  batch {batch_size}:")
     print(f"    FLOPs per sample: forward {forward:,}, forward + backward {per_sample:,}")
@@ -184,6 +206,9 @@ def ffnn_ceiling(batch_size: int, full_step_s: float, sizes=(48, 75, 150, 14)) -
           f"{own / per_sample:12,.0f} samples/s")
     print(f"    full step achieved {achieved:,.0f} samples/s = {achieved * per_sample / large:.1%} of the large-mm "
           f"ceiling, {achieved * per_sample / own:.1%} of the layer-shape ceiling")
+    achieved = batch_size / lightning_s
+    print(f"    Lightning's loop achieved {achieved:,.0f} samples/s = {achieved * per_sample / own:.1%} of the "
+          f"layer-shape ceiling")
 
 
 def lstm_loss_targets(window: int = 50, horizon_rows: int = 200, batch_size: int = 64, n: int = 3) -> None:
@@ -224,19 +249,118 @@ def lstm_loss_targets(window: int = 50, horizon_rows: int = 200, batch_size: int
     print(f"  sequence training: {rates['sequence'] / rates['window-to-one']:.1f}x the targets per second")
 
 
+# ---- flexid-train itself ------------------------------------------------------------------------
+
+def flexid_train_seconds(folder: Path, run_dir: Path, overrides: list[str], warmup: int, n: int) -> float:
+    """Seconds per batch of ``flexid-train <overrides>`` over ``n`` steps after ``warmup``: the
+    config the command composes, trained by its ``train()`` in this process (no start-up), with
+    validation off and the progress bar written to /dev/null."""
+    import contextlib
+    import copy
+    import os
+
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_module
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict, read_write
+
+    from flexid.config import CONFIG_MODULE
+    from flexid.training.run import train
+
+    overrides = [f"hydra.run.dir={run_dir}", f"data.data_dir={folder}", "trainer.limit_val_batches=0",
+                 f"+trainer.max_steps={warmup + n}", "trainer.max_epochs=-1", "plot_seconds=1.0", *overrides,
+                 # Without validation the best checkpoint, early stopping and the plateau schedule
+                 # watch training metrics instead (they would stop the run on a missing metric).
+                 "optimized_metric=train/rmse_norm/mean", "optim.monitor=train/loss"]
+    with initialize_config_module(CONFIG_MODULE, version_base="1.3"):
+        cfg = hydra_compose("train", overrides=overrides, return_hydra_config=True)
+    with open_dict(cfg):
+        cfg.hydra.runtime.output_dir = str(run_dir)
+        # The clock joins the run's callbacks as a user's own callback would.
+        cfg.callbacks["batch_clock"] = {"_target_": f"{__name__}._BatchClock", "warmup": warmup}
+    HydraConfig.instance().set_config(cfg)
+    task = copy.deepcopy(cfg)
+    with read_write(task), open_dict(task):
+        del task["hydra"]
+    try:
+        with open(os.devnull, "w") as null, contextlib.redirect_stderr(null), contextlib.redirect_stdout(null):
+            train(task)
+    finally:
+        HydraConfig.instance().cfg = None
+    clock = _BatchClock.last
+    return (clock.end - clock.start) / clock.timed
+
+
+def lstm_ceiling(batch_size: int, rows: int, targets: int, hidden: int = 200, layers: int = 2,
+                 inputs: int = 48, outputs: int = 14) -> tuple[int, float]:
+    """FLOPs per loss target of a stacked LSTM's training step over ``rows`` rows a sample
+    (``targets`` of them scored), and the float32 rate measured here for its matmul shapes:
+    each layer's input projection over all rows at once ``(batch * rows, in) @ (in, 4h)``, its
+    recurrent one row by row ``(batch, h) @ (h, 4h)``, the read-out ``(batch * rows, h) @ (h,
+    out)``. Backward as for the FFNN: a weight gradient for each, an input gradient for all but
+    the first layer's input projection. The gate arithmetic is not counted."""
+    big = batch_size * rows
+    # (m, k, n, calls a sample, input gradient needed)
+    shapes = [(big, inputs if k == 0 else hidden, 4 * hidden, 1, k > 0) for k in range(layers)]
+    shapes += [(batch_size, hidden, 4 * hidden, rows, True)] * layers
+    shapes += [(big, hidden, outputs, 1, True)]
+    forward = sum(2 * m * k * n * calls for m, k, n, calls, _ in shapes) / batch_size  # per sample
+    per_sample = sum(2 * m * k * n * calls * (3 if grad else 2) for m, k, n, calls, grad in shapes) / batch_size
+    seconds = sum(2.0 * m * k * n * calls / matmul_flops(m, k, n, 0.2) for m, k, n, calls, _ in shapes)
+    rate = forward * batch_size / seconds  # the forward matmuls' combined rate
+    return round(per_sample / targets), rate
+
+
+def flexid_train_throughput(threads: int | None, repeats: int = 3) -> None:
+    """The FFNN at batch 1024 and the LSTM's sequence training (``model=lstm loss=sequence``,
+    default batch 256) through flexid-train, best of ``repeats`` runs, beside their ceilings."""
+    common = ["trainer.enable_model_summary=false"] + ([f"threads={threads}"] if threads else [])
+    ffnn_batch, lstm_batch = 1024, 256
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "campaign"
+        folder.mkdir()
+        write_campaign(folder, train_minutes=72.0)
+        ffnn = min(flexid_train_seconds(folder, Path(tmp) / f"ffnn{i}", [f"data.batch_size={ffnn_batch}", *common],
+                                        warmup=25, n=450) for i in range(repeats))
+        lstm = min(flexid_train_seconds(folder, Path(tmp) / f"lstm{i}", ["model=lstm", "loss=sequence",
+                                        f"data.batch_size={lstm_batch}", *common], warmup=1, n=3)
+                   for i in range(repeats))
+    print(f"\nflexid-train (logging on, validation off), best of {repeats}; ceilings from the float32 matmul "
+          f"rate measured now")
+    _, per_sample, own = ffnn_flops(ffnn_batch)
+    achieved = ffnn_batch / ffnn
+    print(f"  FFNN 75-150, batch {ffnn_batch}: {ffnn * 1e3:7.2f} ms/batch, {achieved:11,.0f} samples/s; layer "
+          f"shapes {own / 1e9:5.1f} GFLOP/s -> ceiling {own / per_sample:11,.0f} samples/s: "
+          f"{achieved * per_sample / own:.1%}")
+    window, rows = 50, 200  # conf/model/lstm.yaml's window (the burn-in), loss.horizon_s = 2 s at 100 Hz
+    per_target, rate = lstm_ceiling(lstm_batch, window + rows, rows)
+    achieved = lstm_batch * rows / lstm
+    print(f"  LSTM 2x200 loss=sequence, batch {lstm_batch} x {rows} targets ({window} burn-in rows): "
+          f"{lstm * 1e3:7.0f} ms/batch, {achieved:9,.0f} targets/s; its shapes {rate / 1e9:5.1f} GFLOP/s, "
+          f"{per_target:,} FLOPs a target -> ceiling {rate / per_target:9,.0f} targets/s: "
+          f"{achieved * per_target / rate:.1%}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[256, 1024])
     parser.add_argument("--ffnn-only", action="store_true", help="skip the (slow) LSTMs")
+    parser.add_argument("--flexid-train", action="store_true",
+                        help="also time flexid-train itself: the FFNN at batch 1024, the LSTM with loss=sequence")
+    parser.add_argument("--flexid-train-only", action="store_true", help="only the flexid-train figures")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore")
     import logging
-    logging.getLogger("lightning.pytorch").setLevel(logging.ERROR)
+    for name in ("lightning.pytorch", "lightning.fabric"):
+        logging.getLogger(name).setLevel(logging.ERROR)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} intra-op thread(s) "
           f"(torch.get_num_threads()), float32, CPU")
+    if args.flexid_train_only:
+        flexid_train_throughput(args.threads)
+        return
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -252,11 +376,14 @@ def main() -> None:
                     print(f"  {batch_size:>5}  {stage:<10} {seconds * 1e3:9.2f} {batch_size / seconds:11,.0f}")
     print("\nFFNN arithmetic ceiling (float32 matmul FLOP/s measured now)")
     for batch_size in args.batch_sizes:
-        ffnn_ceiling(batch_size, results[NETWORKS[0][0], batch_size]["full step"])
+        times = results[NETWORKS[0][0], batch_size]
+        ffnn_ceiling(batch_size, times["full step"], times["lightning"])
     if not args.ffnn_only:
         print("\nLSTM 2x200 tanh, window 50: loss targets per second, window-to-one against loss=sequence "
               "(burn-in 50 rows, then 200 rows)")
         lstm_loss_targets()
+    if args.flexid_train:
+        flexid_train_throughput(args.threads)
 
 
 if __name__ == "__main__":

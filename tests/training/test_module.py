@@ -87,9 +87,10 @@ def test_decode_and_wrap_helpers():
 
 
 @pytest.mark.parametrize("mode", ["absolute", "increment"])
-def test_channel_errors_match_decoding_both_sides(mode):
-    """The per-step shortcut (normalised error times target std, atan2 only for heading) equals
-    decoding prediction and target fully and subtracting, with heading between plain channels."""
+def test_channel_rmse_over_batches_matches_decoding_both_sides(mode, monkeypatch):
+    """The RMSEs logged from the kept normalised errors (reduced in bulk, here every other
+    batch and at the end) equal those of the physical errors found by decoding every
+    prediction and target in full, batch by batch, heading wrapped, between plain channels."""
     outputs, wrapping = ("airspeed_mps", "psi_deg", "q_dps"), (False, True, False)
     names = ("airspeed_mps", "psi_sin", "psi_cos", "q_dps")
     norm = Normalizer(4, 4, names, names, target_mode=mode)
@@ -100,8 +101,22 @@ def test_channel_errors_match_decoding_both_sides(mode):
         buffer[:] = torch.rand(4, generator=generator) + 0.5
     norm.target_source[:] = torch.arange(4)
     module = IdentificationModule(nn.Identity(), norm, outputs, wrapping, optimizer=torch.optim.SGD)
-    x = torch.randn(64, 3, 4, generator=generator)
-    prediction, y = torch.randn(64, 4, generator=generator), torch.randn(64, 4, generator=generator)
-    expected = module._physical(x, prediction) - module._physical(x, y)
-    expected[:, 1] = wrapped_error_deg(expected[:, 1])
-    torch.testing.assert_close(module._channel_errors(x, prediction, y), expected, atol=1e-3, rtol=1e-4)
+    monkeypatch.setattr(module, "PENDING_SAMPLES", 100)
+    squared, count = torch.zeros(3, dtype=torch.float64), 0
+    for batch in (64, 64, 64, 17):
+        x = torch.randn(batch, 3, 4, generator=generator)
+        prediction, y = torch.randn(batch, 4, generator=generator), torch.randn(batch, 4, generator=generator)
+        expected = module._physical(x, prediction) - module._physical(x, y)
+        expected[:, 1] = wrapped_error_deg(expected[:, 1])
+        squared += (expected.double() ** 2).sum(0)
+        count += batch
+        module._accumulate("val", x, prediction, y)
+    assert len(module._pending["val"]) == 2  # two batches reduced, two kept
+    logged = {}
+    module.log = lambda key, value, **kw: logged.__setitem__(key, float(value))
+    module._trainer = type("T", (), {"world_size": 1})()
+    module._log_channel_metrics("val")
+    rmse = torch.sqrt(squared / count)
+    for name, value in zip(outputs, rmse):
+        assert logged[f"val/rmse/{name}"] == pytest.approx(float(value), rel=1e-5)
+    assert not module._pending and not module._sums  # the epoch's statistics are consumed

@@ -4,14 +4,18 @@ Any network with the models' contract ``(batch, window, features) -> (batch, tar
 in; the module wraps it with the data's :class:`~flexid.data.normalization.Normalizer`, so the
 checkpoint holds weights and statistics together and predicts in physical units on its own.
 
-Metric keys are ``stage/metric/channel``: ``train/loss``, ``val/loss``, ``val/rmse/q_dps``,
+Metric keys are ``stage/metric/channel``: ``train/loss_step`` (every ``trainer.log_every_n_steps``
+steps), ``train/loss_epoch``, ``val/loss``, ``val/rmse/q_dps``,
 ``val/rmse_norm/q_dps`` (one-step RMSE over the channel's training std; heading's std is the
 RMS of its wrapped deviation from its circular mean) and their mean over the scored outputs
 (every output, bar the wing responses a simulation-mode channel set adds),
 ``val/rmse_norm/mean``. Each validation epoch also free-runs the validation sorties
 (``validation``: 1 s and 5 s by default) and logs ``val/rmse_norm_free_run_5s/mean`` and the
 like, so model selection can use what models are judged on. Heading errors are wrapped to ±180°
-before squaring.
+before squaring. The per-channel metrics are exact over the epoch, but decoded to physical
+units in bulk, not per step, and the training loss goes through Lightning's ``self.log`` only on
+the steps a logger writes: per step, each cost about 0.5 ms, a fifth of the FFNN's whole step
+at batch 1024 (``benchmarks/train_throughput.py --flexid-train``).
 
 The loss is the one-step MSE on the normalised targets; with ``loss`` a
 :class:`~flexid.training.rollout.SimulationLoss`, the simulation error of a rollout over the
@@ -90,7 +94,14 @@ class IdentificationModule(L.LightningModule):
         self.scheduler_factory = scheduler
         self.monitor = monitor
         self.save_hyperparameters({"run_info": run_info or {}})
+        # Per stage, what its per-channel RMSEs need of each batch (_accumulate), and the sums
+        # they reduce to (_reduce_pending); the training loss's epoch sums (_log_train_loss).
+        self._pending: dict[str, list[tuple[torch.Tensor, torch.Tensor | None]]] = {}
         self._sums: dict[str, dict[str, torch.Tensor]] = {}
+        self._pair_index_cache: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._train_loss_sum: torch.Tensor | None = None
+        self._train_loss_n = 0
+        self._rollout_steps: int | None = None
         # Target columns of the plain outputs and (sin, cos) columns of the wrapping ones, and
         # the permutation that puts [plain..., wrapping...] errors back in output order.
         self._plain_columns, self._pair_columns, k = [], [], 0
@@ -120,40 +131,125 @@ class IdentificationModule(L.LightningModule):
         x, y = batch
         prediction = self.model(x)
         loss = nn.functional.mse_loss(prediction, y)
-        self.log(f"{stage}/loss", loss, on_step=stage == "train", on_epoch=True, prog_bar=True,
-                 batch_size=x.shape[0], sync_dist=stage != "train")
+        if stage == "train":
+            self._log_train_loss(loss, x.shape[0])
+        else:
+            self.log(f"{stage}/loss", loss, on_step=False, on_epoch=True, prog_bar=True, batch_size=x.shape[0],
+                     sync_dist=True)
         self._accumulate(stage, x, prediction.detach(), y)
         return loss
 
+    def _log_train_loss(self, loss: torch.Tensor, batch_size: int) -> None:
+        """``train/loss_step`` on the steps the loggers write (every ``trainer.log_every_n_steps``)
+        and, at the epoch's end, ``train/loss_epoch`` (and ``train/loss``), the epoch's mean over
+        its samples: what ``self.log(on_step=True, on_epoch=True)`` on every step gives, without
+        its cost there (Lightning moves and checks its whole record of the metric each call:
+        about 0.5 ms on CPU, where the FFNN's whole step at batch 1024 takes 3 ms)."""
+        loss = loss.detach()
+        self._train_loss_sum = loss * batch_size if self._train_loss_sum is None \
+            else self._train_loss_sum + loss * batch_size
+        self._train_loss_n += batch_size
+        # Lightning writes a step's metrics where its count of stepped batches, this one included,
+        # is a multiple of log_every_n_steps. global_step counts optimizer steps: inside
+        # training_step it has not yet counted this batch's, bar optim=lm's (stepped by hand first).
+        trainer = self._trainer
+        stepped = trainer.global_step + (1 if self.automatic_optimization else 0) if trainer is not None else 0
+        if trainer is not None and stepped % max(1, trainer.log_every_n_steps) == 0:
+            self.log("train/loss_step", loss, on_step=True, on_epoch=False, prog_bar=True, batch_size=batch_size)
+
+    def _log_train_epoch_loss(self) -> None:
+        if self._train_loss_sum is None:
+            return
+        mean = self._train_loss_sum / self._train_loss_n
+        self._train_loss_sum, self._train_loss_n = None, 0
+        self.log("train/loss_epoch", mean, on_step=False, on_epoch=True, prog_bar=True)
+        # train/loss, as Lightning names the epoch value for callbacks (a monitor may name it)
+        self.log("train/loss", mean, on_step=False, on_epoch=True, logger=False)
+
+    # Samples a stage keeps before reducing them to its sums: 16 batches of 1024. Larger
+    # chunks cost more per sample, not less: their temporaries outgrow the allocator's cache.
+    PENDING_SAMPLES = 16384
+
     @torch.no_grad()
     def _accumulate(self, stage: str, x: torch.Tensor, prediction: torch.Tensor, y: torch.Tensor) -> None:
-        error = self._channel_errors(x, prediction, y)
-        sums = self._sums.setdefault(stage, {"sq": torch.zeros(error.shape[1], dtype=torch.float64, device=error.device),
-                                             "n": torch.zeros((), dtype=torch.float64, device=error.device)})
-        sums["sq"] += (error.double() ** 2).sum(dim=0)
-        sums["n"] += error.shape[0]
+        """Keeps what the per-channel RMSEs of ``stage`` need of a batch: each sample's normalised
+        error and, where an output wraps (heading), its (sin, cos) columns' error, target and, in
+        increment mode, current values from ``x``. A few small tensor ops a step; the decode to
+        physical units runs in bulk (:meth:`_reduce_pending`) every :data:`PENDING_SAMPLES`
+        samples and at the epoch's end: batch by batch it cost 0.5 ms a batch of 1024 (an atan2
+        and column sums over a few rows are slow on CPU), in bulk under 0.1 ms."""
+        error = prediction - y  # a new tensor: nothing of the batch's own is kept
+        pending = self._pending.setdefault(stage, [])
+        if self._pair_columns:
+            columns, source = self._pair_index(y.device)
+            pair = [error.index_select(1, columns), y.index_select(1, columns)]
+            if self.normalizer.target_mode == "increment":
+                pair.append(x[:, -1].index_select(1, source))
+            pending.append((error, torch.cat(pair, dim=1)))
+        else:
+            pending.append((error, None))
+        if sum(len(e) for e, _ in pending) >= self.PENDING_SAMPLES:
+            self._reduce_pending(stage)
 
-    def _channel_errors(self, x: torch.Tensor, prediction: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        """Prediction minus target per output channel, physical units, heading wrapped to ±180°.
+    def _pair_index(self, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+        """The target columns of the wrapping outputs' (sin, cos) pairs, and their feature
+        columns (``target_source``), as index tensors on ``device``; built once per device."""
+        cached = self._pair_index_cache
+        if cached is None or cached[0].device != device:
+            columns = torch.tensor([k for pair in self._pair_columns for k in pair], device=device)
+            cached = (columns, self.normalizer.target_source.to(device)[columns])
+            self._pair_index_cache = cached
+        return cached
 
-        A plain channel's error is its normalised error times the target std: the target mean
-        and, in increment mode, the current state cancel in the difference. Only the wrapping
-        channels go through the full decode (atan2 of their sin/cos pair). This runs on every
-        training step, so it avoids decoding all columns twice.
+    @torch.no_grad()
+    def _reduce_pending(self, stage: str) -> None:
+        """Adds the samples :meth:`_accumulate` kept to ``stage``'s sums of squared physical errors
+        per output (``sq``, float64) and their count (``n``)."""
+        pending = self._pending.pop(stage, None)
+        if not pending:
+            return
+        errors, pairs = zip(*pending)
+        squared = self._squared_errors(torch.cat(errors), torch.cat(pairs) if self._pair_columns else None)
+        sums = self._sums.setdefault(stage, {"sq": torch.zeros_like(squared),
+                                             "n": torch.zeros((), dtype=torch.float64, device=squared.device)})
+        sums["sq"] += squared
+        sums["n"] += sum(len(e) for e in errors)
+
+    def _squared_errors(self, error: torch.Tensor, pairs: torch.Tensor | None) -> torch.Tensor:
+        """Sum over samples of each output's squared error in physical units, heading's wrapped
+        to ±180°: ``(n_outputs,)`` float64, from ``error`` ``(n, n_targets)`` (normalised) and
+        ``pairs`` ``(n, 2k or 3k)``, what :meth:`_accumulate` keeps of the k wrapping columns.
+
+        A plain channel's physical error is its normalised error times the target std (the
+        target mean and, in increment mode, the current state cancel in the difference), so its
+        sum of squares is the normalised one times the std squared. A wrapping channel's target
+        is decoded in full, its prediction is that plus the pair's error in physical units, and
+        its error is the angle between the two (sin, cos) vectors: atan2 of their cross and dot
+        products, which is the difference of their angles wrapped to ±180°.
         """
-        plain, pairs = self._plain_columns, self._pair_columns
-        error = (prediction[:, plain] - y[:, plain]) * self.normalizer.target_std[plain]
-        if pairs:
-            columns = [k for pair in pairs for k in pair]
-            keep = torch.tensor(columns, device=x.device)
-            prediction_abs = self.normalizer.absolute_targets(x, prediction, columns=keep)
-            target_abs = self.normalizer.absolute_targets(x, y, columns=keep)
-            angle = lambda t: torch.rad2deg(torch.atan2(t[:, 0::2], t[:, 1::2]))  # noqa: E731
-            wrapped = wrapped_error_deg(angle(prediction_abs) - angle(target_abs))
-            error = torch.cat([error, wrapped], dim=1)[:, self._error_order]
-        return error
+        norm = self.normalizer
+        # In float64 as a matrix-vector product: torch's column sums of a narrow matrix are
+        # several times slower on CPU.
+        error = error.double()
+        squared = (error * error).t().mv(torch.ones(len(error), dtype=torch.float64, device=error.device))
+        squared = squared * norm.target_std.double() ** 2
+        by_output = squared[self._plain_columns]
+        if pairs is not None:
+            columns, source = self._pair_index(pairs.device)
+            k = len(columns)
+            pairs = pairs.t().contiguous()  # a row per column: every op below reads contiguous rows
+            std, mean = norm.target_std[columns, None], norm.target_mean[columns, None]
+            target = pairs[k:2 * k] * std + mean
+            if norm.target_mode == "increment":
+                target = target + pairs[2 * k:] * norm.feature_std[source, None] + norm.feature_mean[source, None]
+            prediction = target + pairs[:k] * std
+            sin_p, cos_p, sin_t, cos_t = prediction[0::2], prediction[1::2], target[0::2], target[1::2]
+            angle = torch.rad2deg(torch.atan2(sin_p * cos_t - cos_p * sin_t, cos_p * cos_t + sin_p * sin_t)).double()
+            by_output = torch.cat([by_output, (angle * angle).sum(1)])[self._error_order]
+        return by_output
 
     def _log_channel_metrics(self, stage: str) -> None:
+        self._reduce_pending(stage)
         sums = self._sums.pop(stage, None)
         if sums is None or sums["n"] == 0:
             return
@@ -212,8 +308,8 @@ class IdentificationModule(L.LightningModule):
             loss, first = simulation_error(self.model, x, self.window, steps, self.feedback, self._fed_weights())
             if self.loss.one_step_weight:
                 loss = loss + self.loss.one_step_weight * nn.functional.mse_loss(first, y)
-            self.log("train/rollout_steps", float(steps), on_step=False, on_epoch=True, batch_size=x.shape[0])
-        self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True, batch_size=x.shape[0])
+            self._rollout_steps = steps  # logged at the epoch's end: the curriculum changes it only there
+        self._log_train_loss(loss, x.shape[0])
         self._accumulate("train", x[:, :self.window], first.detach(), y)
         return loss
 
@@ -246,6 +342,10 @@ class IdentificationModule(L.LightningModule):
         self._common_step(batch, "test")
 
     def on_train_epoch_end(self):
+        self._log_train_epoch_loss()
+        if self._rollout_steps is not None:
+            self.log("train/rollout_steps", float(self._rollout_steps), on_step=False, on_epoch=True)
+            self._rollout_steps = None
         self._log_channel_metrics("train")
 
     def on_validation_epoch_start(self):
