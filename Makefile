@@ -30,7 +30,7 @@ DEMO := outputs/demo
 # best linear model in free-run, which the networks have to beat beside persistence and the ARX.
 # The LSTM and then the linear model train beside the FFNN, one core and one torch thread each
 # (these small networks gain little from a second thread); their output goes to a log. Ctrl-C
-# stops both (a background job ignores SIGINT, hence the trap). About nine minutes on two cores.
+# stops both (a background job ignores SIGINT, hence the trap). About eleven minutes on two cores.
 DEMO_SIDE_LOG := $(DEMO)/lstm_and_linear.log
 demo: $(STAMP)
 	@test -f $(CAMPAIGN)/manifest.yaml || $(BIN)/flexid-simulate out_dir=$(CAMPAIGN)
