@@ -2,8 +2,11 @@
 ``flexid.training.run.train`` without a subprocess's start-up (about 6 s of imports each)."""
 from __future__ import annotations
 
+import contextlib
 import copy
 from pathlib import Path
+
+import torch
 
 from hydra import compose, initialize_config_module
 from hydra.core.hydra_config import HydraConfig
@@ -28,14 +31,28 @@ def compose_run(run_dir: Path, overrides: list[str]) -> DictConfig:
     return task
 
 
+@contextlib.contextmanager
+def process_state_kept():
+    """Training in the test process leaves Lightning's ``deterministic=true`` on for the rest of
+    the process (``torch.use_deterministic_algorithms``) and may set torch's thread count: both
+    are put back, so the tests that run after a training run as they would alone."""
+    deterministic = torch.are_deterministic_algorithms_enabled()
+    warn_only = torch.is_deterministic_algorithms_warn_only_enabled()
+    threads = torch.get_num_threads()
+    try:
+        yield
+    finally:
+        HydraConfig.instance().cfg = None
+        torch.use_deterministic_algorithms(deterministic, warn_only=warn_only)
+        torch.set_num_threads(threads)
+
+
 def train_tiny_run(campaign: Path, run_dir: Path, *overrides: str) -> Path:
     """A few steps of ``flexid-train debug=fast`` on ``campaign`` (the run folder, checkpoints
     and all, as the command writes it), in this process; returns the run folder. The command
     line itself is tested in tests/training/test_run.py."""
     from flexid.training.run import train
 
-    try:
+    with process_state_kept():
         train(compose_run(run_dir, ["debug=fast", f"data.data_dir={campaign}", *QUICK, *overrides]))
-    finally:
-        HydraConfig.instance().cfg = None
     return run_dir

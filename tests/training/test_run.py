@@ -23,7 +23,6 @@ import pytest
 import torch
 from torch import nn
 from hydra import compose, initialize_config_module
-from hydra.core.hydra_config import HydraConfig
 from omegaconf import OmegaConf
 
 import flexid.training.run
@@ -33,7 +32,7 @@ from flexid.evaluation.metrics import errors
 from flexid.training.run import load_checkpoint, train
 from tests.helpers.campaign import random_walk_frame, write_campaign
 from tests.helpers.cli import one_line_error
-from tests.helpers.training import QUICK, compose_run
+from tests.helpers.training import QUICK, compose_run, process_state_kept
 
 pytestmark = pytest.mark.filterwarnings("ignore::flexid.data.sortie.SortieWarning", "ignore::UserWarning:lightning.*")
 
@@ -87,12 +86,9 @@ def train_in_process(run_dir: Path, campaign: Path, *overrides: str):
         built.append(real(*args, **kwargs))
         return built[-1]
 
-    with pytest.MonkeyPatch.context() as patch:
+    with pytest.MonkeyPatch.context() as patch, process_state_kept():
         patch.setattr(flexid.training.run, "build_module", build_and_keep)
-        try:
-            metrics = train(compose_run(run_dir, [f"data.data_dir={campaign}", *QUICK, *overrides]))
-        finally:
-            HydraConfig.instance().cfg = None
+        metrics = train(compose_run(run_dir, [f"data.data_dir={campaign}", *QUICK, *overrides]))
     return metrics, built[0]
 
 
