@@ -54,11 +54,15 @@ demo: $(STAMP)
 		"side by side: $(DEMO)/comparison.md"
 	@echo "TensorBoard: $(BIN)/tensorboard --logdir $(DEMO)   (then open http://localhost:6006)"
 
+# One pytest-xdist worker per core (at most 4), each test file on one worker so that a file's
+# trained fixtures are built once: 11 minutes serially on two cores, under 8 this way.
+PYTEST_WORKERS := -n auto --maxprocesses 4 --dist loadfile
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -m "not slow"
+	$(BIN)/python -m pytest -m "not slow" $(PYTEST_WORKERS)
 
 test-all: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest $(PYTEST_WORKERS)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/read_sortie.py
