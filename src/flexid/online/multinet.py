@@ -226,6 +226,23 @@ FAST_MATH = {"reassoc", "contract"}
 # :func:`_gram_parts` splits it further along the output weights' span.
 
 @njit(cache=True, fastmath=FAST_MATH)
+def _matmul(A, B, transpose_b=False):
+    """A @ B (A @ Bᵀ with ``transpose_b``) as plain loops: these products are a few rows by a few
+    columns, where a BLAS call costs more to set up than its arithmetic (the damped solve took
+    9 µs with three of them, most of an LM iteration's 27 µs)."""
+    rows, inner = A.shape
+    columns = B.shape[0] if transpose_b else B.shape[1]
+    out = np.zeros((rows, columns))
+    for i in range(rows):
+        for j in range(columns):
+            a = 0.0
+            for k in range(inner):
+                a += A[i, k] * (B[j, k] if transpose_b else B[k, j])
+            out[i, j] = a
+    return out
+
+
+@njit(cache=True, fastmath=FAST_MATH)
 def _narx_forward(theta, n_in, n_hidden, n_out, X):
     N = X.shape[0]
     w2, b2 = n_hidden * n_in + n_hidden, n_hidden * n_in + n_hidden + n_out * n_hidden
@@ -382,7 +399,7 @@ def _span_basis(W):
                 Q[i, k] = v[i] / norm
             k += 1
     Q = Q[:, :k].copy()
-    return Q, Q.T @ W
+    return Q, _matmul(np.ascontiguousarray(Q.T), W)
 
 
 @njit(cache=True, fastmath=FAST_MATH)
@@ -430,8 +447,8 @@ def _damped_gram_solve(Q1, base, Hh, b, damping):
     factorisation."""
     N, n_out = b.shape
     k = Q1.shape[1]
-    b1 = b @ Q1                                  # (N, k): b's part in the span, in Q₁'s basis
-    rest = b - b1 @ Q1.T                         # (N, O): the part outside it
+    b1 = _matmul(b, Q1)                          # (N, k): b's part in the span, in Q₁'s basis
+    rest = b - _matmul(b1, Q1, True)             # (N, O): the part outside it
     A = base.copy()
     for r in range(N * k):
         A[r, r] += damping
@@ -445,7 +462,7 @@ def _damped_gram_solve(Q1, base, Hh, b, damping):
     Lm, ok = _cholesky(M)
     if not ok:
         return b, False
-    x = x1 @ Q1.T
+    x = _matmul(x1, Q1, True)
     column = np.empty(N)
     for o in range(n_out):
         for n in range(N):
