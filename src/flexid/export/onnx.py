@@ -267,7 +267,7 @@ def config_hash(config: dict) -> str:
 
 
 def sidecar(module: IdentificationModule, channels: ChannelSet, checkpoint: Path, graphs: dict,
-            state: list[dict]) -> dict:
+            state: list[dict], horizon: int, dtype: str) -> dict:
     info = module.hparams["run_info"]
     unit = lambda name: channels.spec(name).unit  # noqa: E731
     return {
@@ -275,8 +275,9 @@ def sidecar(module: IdentificationModule, channels: ChannelSet, checkpoint: Path
         "kind": "step" if "step" in graphs else "window",
         "graphs": graphs,
         "state": state,
+        "dtype": dtype,
         "window_rows": int(info["sizes"]["window"]),
-        "horizon_rows": int(info["config"]["data"].get("horizon", 1)),
+        "horizon_rows": horizon,
         "fs_hz": float(info["fs_hz"]),
         "inputs": [{"name": n, "unit": unit(n)} for n in channels.inputs],
         "outputs": [{"name": n, "unit": unit(n)} for n in channels.outputs],
@@ -346,6 +347,7 @@ def export_onnx(module: IdentificationModule, channels: ChannelSet, checkpoint: 
                           f"inputs as logged; export a run trained with data.prefilter=null")
     if dtype not in DTYPES:
         raise ConfigError(f"flexid-export: --dtype must be one of {list(DTYPES)}, got '{dtype}'")
+    horizon = int(info["config"]["data"].get("horizon", 1))
     module = in_dtype(module, DTYPES[dtype])
     window = torch.zeros(2, int(info["sizes"]["window"]), len(channels.inputs), dtype=DTYPES[dtype])
     files: dict[str, bytes] = {}
@@ -353,7 +355,6 @@ def export_onnx(module: IdentificationModule, channels: ChannelSet, checkpoint: 
         files["model.onnx"] = _onnx(PhysicalWindowModel(module, channels).eval(), (window,), ["window"], ["next"])
         graphs, state_tensors = {"window": {"file": "model.onnx", "inputs": ["window"], "outputs": ["next"]}}, []
     else:
-        horizon = int(info["config"]["data"].get("horizon", 1))
         if horizon != 1:
             raise ConfigError(f"flexid-export: a step graph runs the model on its own predictions, one row at a "
                               f"time; this run predicts data.horizon={horizon} rows ahead")
@@ -367,7 +368,7 @@ def export_onnx(module: IdentificationModule, channels: ChannelSet, checkpoint: 
         graphs = {"init": {"file": "init.onnx", "inputs": ["window"], "outputs": ["next", *names]},
                   "step": {"file": "step.onnx", "inputs": ["row", *names], "outputs": ["next", *(f"{n}_out" for n in names)]}}
         state_tensors = [{"name": n, "shape": ["batch", *s.shape[1:]]} for n, s in zip(names, state)]
-    document = dict(sidecar(module, channels, checkpoint, graphs, state_tensors), dtype=dtype)
+    document = sidecar(module, channels, checkpoint, graphs, state_tensors, horizon, dtype)
     files["model.json"] = json.dumps(document, indent=1).encode()
     with FileSet(out_dir) as written:
         paths = {name: written.write(name, data) for name, data in files.items()}
