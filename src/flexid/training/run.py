@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
+from lightning.pytorch.callbacks import ProgressBar as LightningProgressBar
 import numpy as np
 import torch
 from hydra.core.hydra_config import HydraConfig
@@ -31,6 +32,7 @@ from flexid.training.checkpoint_io import AtomicCheckpointIO
 from flexid.training.figures import PredictionFigureCallback
 from flexid.training.levenberg_marquardt import too_large
 from flexid.training.module import IdentificationModule
+from flexid.training.progress_bar import ProgressBar
 from flexid.training.pruning import trial_pruning
 from flexid.training.rollout import SequenceLoss, SimulationLoss, is_recurrent
 from flexid.training.run_lock import RunFolderLock
@@ -245,6 +247,8 @@ def _train(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
 
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
     callbacks.append(PredictionFigureCallback(datamodule, seconds=cfg.plot_seconds))
+    if cfg.trainer.get("enable_progress_bar", True) and not any(isinstance(c, LightningProgressBar) for c in callbacks):
+        callbacks.append(ProgressBar())  # Lightning's own would be its Rich bar, where rich is installed
     best_metrics = BestValidationMetrics(cfg.optimized_metric)
     callbacks.append(best_metrics)
     pruning = trial_pruning(cfg.optimized_metric)  # None unless the run is a trial of a sweep that prunes
