@@ -229,7 +229,7 @@ FAST_MATH = {"reassoc", "contract"}
 def _matmul(A, B, transpose_b=False):
     """A @ B (A @ Bᵀ with ``transpose_b``) as plain loops: these products are a few rows by a few
     columns, where a BLAS call costs more to set up than its arithmetic (the damped solve took
-    9 µs with three of them, most of an LM iteration's 27 µs)."""
+    9 µs with three of them, a third of an LM iteration's 27 µs)."""
     rows, inner = A.shape
     columns = B.shape[0] if transpose_b else B.shape[1]
     out = np.zeros((rows, columns))
