@@ -4,7 +4,7 @@ from types import SimpleNamespace
 
 from flexid.training import progress_bar
 from flexid.training.progress_bar import ProgressBar
-from tests.helpers.training import QUICK, compose_run, process_state_kept
+from tests.helpers.training import train_tiny_run
 
 
 def test_the_bar_is_redrawn_by_the_clock_and_on_the_last_batch(monkeypatch):
@@ -38,9 +38,6 @@ def test_a_run_with_its_bar_on_draws_flexids_bar(tmp_path, monkeypatch):
             super().on_train_batch_end(trainer, pl_module, outputs, batch, batch_idx)
 
     monkeypatch.setattr(run, "ProgressBar", Recording)
-    campaign = write_tiny_campaign(tmp_path / "campaign")
-    overrides = [o for o in QUICK if "progress_bar" not in o]
-    with process_state_kept():
-        run.train(compose_run(tmp_path / "run", ["debug=fast", f"data.data_dir={campaign}", *overrides,
-                                                 "trainer.enable_progress_bar=true"]))
+    # the later override wins over the helper's trainer.enable_progress_bar=false
+    train_tiny_run(write_tiny_campaign(tmp_path / "campaign"), tmp_path / "run", "trainer.enable_progress_bar=true")
     assert drawn
