@@ -32,7 +32,7 @@ from flexid.progress import polled, progress
 from flexid.simulator import autopilot as ap
 from flexid.simulator.aircraft import AIR_DENSITY_KGPM3, Aircraft, pack_parameters
 from flexid.simulator.derivatives import derivative_table
-from flexid.simulator.dynamics import record_size, run_batch
+from flexid.simulator.dynamics import record_size, run_batch, run_sortie
 from flexid.simulator.maneuvers import MANEUVERS, FlightPlan, TrimTable, build_schedule
 from flexid.simulator.sensors import CHANNELS, NoiseModel, add_noise, ideal_channels
 from flexid.simulator.structure import DEFAULT_MODES, ModeSpec, Structure, build_structure
@@ -185,6 +185,25 @@ def integrate(prepared: list[PreparedSortie], settings: SimulatorSettings) -> li
                                              unit="sortie"):
         run_batch(*args, finished)
     return [outs[offsets[i]:offsets[i + 1]] for i in range(len(prepared))]
+
+
+def forecast(p: PreparedSortie, settings: SimulatorSettings, resets: np.ndarray, forget_gusts: bool = False,
+             forget_modes: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """One sortie's kernel record, and the simulator's own forecast of it from each of the
+    ``resets`` rows (ascending; :func:`flexid.simulator.dynamics.run_sortie`): the aircraft's
+    whole state, gust state and filters taken there, flown on with the same commands and the
+    gusts' future noise unknown. Row ``i`` of the forecast comes from the last reset before it
+    (NaN before the first). ``forget_gusts`` / ``forget_modes``: the forecast starts each time
+    from still air / from the undeformed wing at rest instead."""
+    sos, zi = anti_alias_filter(settings)
+    record = np.zeros((len(p.schedule), record_size(p.structure.n_modes)))
+    predicted = np.full_like(record, np.nan)
+    s = p.structure
+    run_sortie(p.x0, p.memory0, np.ascontiguousarray(p.schedule), p.turbulence_noise, settings.substeps,
+               1.0 / settings.integration_rate_hz, p.spec.w20_mps, settings.autopilot.as_array(), p.params,
+               s.strip_geometry, s.strip_modes, s.point_modes, s.modal, sos, zi, record,
+               np.ascontiguousarray(resets, dtype=np.int64), predicted, forget_gusts, forget_modes)
+    return record, predicted
 
 
 def _start_time_ns(date: str, index: int) -> int:

@@ -192,14 +192,75 @@ def _airspeed(x, gust):
 
 
 @njit(cache=True)
+def _record(x, aux, cmd, gust, rec):
+    """The recorded quantities at the start of a step: the state, aux, throttle command, gusts."""
+    n_state, n_aux = x.shape[0], aux.shape[0]
+    for c in range(n_state):
+        rec[c] = x[c]
+    for c in range(n_aux):
+        rec[n_state + c] = aux[c]
+    rec[n_state + n_aux] = cmd[CMD_THROTTLE]
+    for c in range(6):
+        rec[n_state + n_aux + 1 + c] = gust[c]
+
+
+@njit(cache=True)
+def _anti_alias(rec, zf, sos, out_row, keep):
+    """One sample of ``rec`` through the anti-alias filter (state ``zf``, updated); the filtered
+    sample goes to ``out_row`` where ``keep`` (the substeps on the output rate)."""
+    for c in range(rec.shape[0]):
+        value = rec[c]
+        for s in range(sos.shape[0]):
+            y = sos[s, 0] * value + zf[c, s, 0]
+            zf[c, s, 0] = sos[s, 1] * value - sos[s, 4] * y + zf[c, s, 1]
+            zf[c, s, 1] = sos[s, 2] * value - sos[s, 5] * y
+            value = y
+        if keep:
+            out_row[c] = value
+
+
+@njit(cache=True)
+def _rk4_step(x, k1, cmd, gust, dt, params, strip_geometry, strip_modes, point_modes, modal, xtmp, k2, k3, k4,
+              aux_scratch, coeffs, modal_force):
+    """Advances ``x`` one RK4 step of ``dt`` from its derivative ``k1``, commands and gusts held."""
+    n_state = x.shape[0]
+    for c in range(n_state):
+        xtmp[c] = x[c] + 0.5 * dt * k1[c]
+    state_derivative(xtmp, cmd, gust, params, strip_geometry, strip_modes, point_modes, modal,
+                     k2, aux_scratch, coeffs, modal_force)
+    for c in range(n_state):
+        xtmp[c] = x[c] + 0.5 * dt * k2[c]
+    state_derivative(xtmp, cmd, gust, params, strip_geometry, strip_modes, point_modes, modal,
+                     k3, aux_scratch, coeffs, modal_force)
+    for c in range(n_state):
+        xtmp[c] = x[c] + dt * k3[c]
+    state_derivative(xtmp, cmd, gust, params, strip_geometry, strip_modes, point_modes, modal,
+                     k4, aux_scratch, coeffs, modal_force)
+    for c in range(n_state):
+        x[c] += dt / 6.0 * (k1[c] + 2.0 * k2[c] + 2.0 * k3[c] + k4[c])
+
+
+@njit(cache=True)
 def run_sortie(x0, ap_memory0, schedule, noise, substeps, dt, w20_mps, gains, params, strip_geometry,
-               strip_modes, point_modes, modal, sos, zi_unit, out):
+               strip_modes, point_modes, modal, sos, zi_unit, out, resets=None, forecast=None, forget_gusts=False,
+               forget_modes=False):
     """Integrate one sortie.
 
     ``schedule`` (n_out, N_SCHEDULE) at the output rate; ``noise`` (n_out·substeps, 4) unit
     white noise for the turbulence; ``sos`` (n_sections, 6) anti-alias filter at the
     integration rate, ``zi_unit`` its steady state for a unit input; ``out`` (n_out,
     record_size) receives the filtered, decimated record.
+
+    With ``resets`` (ascending output rows) and ``forecast`` (like ``out``), a second aircraft
+    flies beside the first: at the end of each reset row's first step it takes the first's
+    state, turbulence filter state and anti-alias filter state, and from then on it flies the
+    first's commands with the turbulence's future noise unknown (zero: each gust the conditional
+    mean given its past). ``forecast[i]`` is its record of row ``i`` from the last reset before
+    ``i``: the simulator's own prediction from everything that happened up to that reset, the
+    information a model of the logged data could ever infer of the past, and more (the forecast of
+    ``benchmarks/physics_forecast.py``). Rows before the first reset stay as they were.
+    ``forget_gusts`` and ``forget_modes`` withhold a part of the present from it: at each reset
+    its turbulence filters start from rest, or its elastic modes from the undeformed wing at rest.
     """
     n_out = schedule.shape[0]
     n_state = x0.shape[0]
@@ -224,9 +285,16 @@ def run_sortie(x0, ap_memory0, schedule, noise, substeps, dt, w20_mps, gains, pa
     rec = np.empty(n_rec)
     zf = np.empty((n_rec, n_sec, 2))
     span = params[P_B]
+    # the second aircraft (resets): its state, turbulence, filter and record
+    n_resets = 0 if resets is None else resets.shape[0]
+    next_reset, flying = 0, False
+    x_f, turb_f, gust_f, zf_f = x.copy(), turb.copy(), gust.copy(), zf.copy()
+    k1_f, aux_f, rec_f = np.empty(n_state), np.empty(n_aux), np.empty(n_rec)
+    no_noise = np.zeros(4)
     for k in range(n_out * substeps):
         i = k // substeps
         row = schedule[i]
+        keep = k % substeps == 0
         # The Dryden filters' v and w sections nearly cancel a pole at z = 1; coefficients that
         # change every step with the actual airspeed break the cancellation and the gusts drift
         # (a bias of ~1 m/s in a few minutes). Taylor's frozen-turbulence picture uses the mean
@@ -240,42 +308,34 @@ def run_sortie(x0, ap_memory0, schedule, noise, substeps, dt, w20_mps, gains, pa
         state_derivative(x, cmd, gust, params, strip_geometry, strip_modes, point_modes, modal,
                          k1, aux, coeffs, modal_force)
         # record the physical quantities at the start of the step, through the anti-alias filter
-        for c in range(n_state):
-            rec[c] = x[c]
-        for c in range(n_aux):
-            rec[n_state + c] = aux[c]
-        rec[n_state + n_aux] = cmd[CMD_THROTTLE]
-        for c in range(6):
-            rec[n_state + n_aux + 1 + c] = gust[c]
+        _record(x, aux, cmd, gust, rec)
         if k == 0:
             for c in range(n_rec):
                 for s in range(n_sec):
                     zf[c, s, 0] = zi_unit[s, 0] * rec[c]
                     zf[c, s, 1] = zi_unit[s, 1] * rec[c]
-        for c in range(n_rec):
-            value = rec[c]
-            for s in range(n_sec):
-                y = sos[s, 0] * value + zf[c, s, 0]
-                zf[c, s, 0] = sos[s, 1] * value - sos[s, 4] * y + zf[c, s, 1]
-                zf[c, s, 1] = sos[s, 2] * value - sos[s, 5] * y
-                value = y
-            if k % substeps == 0:
-                out[i, c] = value
-        # RK4, commands and gusts held over the step
-        for c in range(n_state):
-            xtmp[c] = x[c] + 0.5 * dt * k1[c]
-        state_derivative(xtmp, cmd, gust, params, strip_geometry, strip_modes, point_modes, modal,
-                         k2, aux_scratch, coeffs, modal_force)
-        for c in range(n_state):
-            xtmp[c] = x[c] + 0.5 * dt * k2[c]
-        state_derivative(xtmp, cmd, gust, params, strip_geometry, strip_modes, point_modes, modal,
-                         k3, aux_scratch, coeffs, modal_force)
-        for c in range(n_state):
-            xtmp[c] = x[c] + dt * k3[c]
-        state_derivative(xtmp, cmd, gust, params, strip_geometry, strip_modes, point_modes, modal,
-                         k4, aux_scratch, coeffs, modal_force)
-        for c in range(n_state):
-            x[c] += dt / 6.0 * (k1[c] + 2.0 * k2[c] + 2.0 * k3[c] + k4[c])
+        _anti_alias(rec, zf, sos, out[i], keep)
+        _rk4_step(x, k1, cmd, gust, dt, params, strip_geometry, strip_modes, point_modes, modal, xtmp, k2, k3, k4,
+                  aux_scratch, coeffs, modal_force)
+        if n_resets == 0:
+            continue
+        if flying:
+            dryden_step(turb_f, no_noise, turb_speed, turb_altitude, w20_mps, span, dt, gust_f)
+            state_derivative(x_f, cmd, gust_f, params, strip_geometry, strip_modes, point_modes, modal,
+                             k1_f, aux_f, coeffs, modal_force)
+            _record(x_f, aux_f, cmd, gust_f, rec_f)
+            _anti_alias(rec_f, zf_f, sos, forecast[i], keep)
+            _rk4_step(x_f, k1_f, cmd, gust_f, dt, params, strip_geometry, strip_modes, point_modes, modal, xtmp,
+                      k2, k3, k4, aux_scratch, coeffs, modal_force)
+        if keep and next_reset < n_resets and resets[next_reset] == i:
+            x_f[:], turb_f[:], gust_f[:], zf_f[:] = x, turb, gust, zf
+            if forget_gusts:
+                turb_f[:] = 0.0
+                gust_f[:] = 0.0
+            if forget_modes:
+                x_f[X_ETA:] = 0.0
+            next_reset += 1
+            flying = True
 
 
 @njit(parallel=True, cache=True, nogil=True)
