@@ -1,7 +1,7 @@
 """The simulator's own forecast of the held-out sorties: how far the aircraft's true equations of
 motion get from everything that happened up to each start, on the fidelity table's samples.
 
-    .venv/bin/python benchmarks/physics_forecast.py [--data data/eolo_sim] [--window 20] [--forget gusts|modes]
+    .venv/bin/python benchmarks/physics_forecast.py [--data data/eolo_sim] [--window 20] [--forget gusts|modes] [OVERRIDES]
 
 The default campaign is simulated, so its truth is known. This script flies each held-out sortie
 again (bitwise the same flight: it checks the measured channels against the sortie file) with a
@@ -15,8 +15,12 @@ and the vanes' known up/sidewash scale, is the *physics forecast*. It knows more
 of the logged data (the exact state, the gusts so far, the exact servo commands); what it does
 not know is the gusts to come and the sensors' white noise.
 
-How to read it. One step ahead it is a floor in all but name: the gust of the next 10 ms is
-nearly all in its present state. In free-run it is not: the logged controls are the autopilot's,
+How to read it. One step ahead it knows too much: the anti-alias filter delays each logged row
+by about one row, and the forecast starts from the filter's state, which already holds the last
+10 ms of the 500 Hz signal that the next logged row will show. A model has seen only the logged
+rows, so the fair one-step mark is the forecast of the same targets from the row before (*a row
+earlier*: two steps ahead), printed beside it; a model's one-step error lies between the two.
+In free-run it is not a floor either: the logged controls are the autopilot's,
 and the autopilot answers the gusts to come as they arrive, so the future commands carry
 information about the future gusts that this forecast ignores (it flies the autopilot's answer
 to a gust without the gust) and that a model fed those controls can use. A model may beat it
@@ -26,6 +30,10 @@ there; a target below it asks for more than the aircraft's own equations give wi
 filters start each trajectory from rest (its elastic modes from the undeformed wing at rest).
 What it then loses is what that part is worth, and what a model must infer of it from the
 measurements to come near the forecast.
+
+``OVERRIDES``: the Hydra overrides of ``conf/simulate.yaml`` that the campaign in ``--data`` was
+generated with, if any (``flexid-simulate out_dir=/tmp/c campaign.n_sorties=3`` is forecast by
+``--data /tmp/c campaign.n_sorties=3``); the script refuses a campaign they do not describe.
 
 Samples: those of ``flexid-evaluate`` for a run of window ``--window`` (the recipes' 20 rows):
 one-step every window, 1-s and 5-s trajectories started every 5 s (``free_run.start_every_s``),
@@ -55,6 +63,7 @@ from flexid.simulator.sensors import ideal_channels
 from omegaconf import OmegaConf
 
 BIAS_ROWS = 100  # the past second from which the forecast estimates each channel's slow sensor error
+EARLIER = "physics, a row earlier"  # one-step targets forecast from the row before the window's last
 
 
 def sensed(record: np.ndarray, structure, noise, outputs: list[str]) -> np.ndarray:
@@ -73,19 +82,17 @@ def trajectories(starts: np.ndarray, steps: np.ndarray, window: int) -> tuple[np
     return origin, origin + offset
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--data", type=Path, default=Path("data/eolo_sim"))
-    parser.add_argument("--window", type=int, default=20, help="the run's window (the recipes': 20)")
-    parser.add_argument("--forget", choices=("gusts", "modes"), default=None,
-                        help="start each trajectory from still air, or from the undeformed wing at rest")
-    args = parser.parse_args()
-
-    cfg = OmegaConf.to_container(compose("simulate", [f"out_dir={args.data}"]), resolve=True)
-    manifest = yaml.safe_load((args.data / "manifest.yaml").read_text())
+def forecast_table(data: Path, window: int = 20, forget: str | None = None,
+                   overrides: list[str] | None = None) -> tuple[dict, np.ndarray, list[str], list[str]]:
+    """Per-channel metric tables ``{(predictor, mode): DataFrame}`` of persistence and the physics
+    forecast on the held-out sorties of the campaign in ``data``, which must be the one
+    ``conf/simulate.yaml`` (with ``overrides``) describes; the outputs' noise σ, the outputs and
+    the split's held-out sortie ids."""
+    cfg = OmegaConf.to_container(compose("simulate", [f"out_dir={data}", *(overrides or [])]), resolve=True)
+    manifest = yaml.safe_load((data / "manifest.yaml").read_text())
     if manifest.get("fingerprint") != campaign_fingerprint(cfg):
-        raise SystemExit(f"{args.data} is not the campaign of conf/simulate.yaml (fingerprint "
-                         f"{manifest.get('fingerprint')}, the config's {campaign_fingerprint(cfg)})")
+        raise SystemExit(f"{data} is not the campaign of conf/simulate.yaml with {overrides or 'no overrides'} "
+                         f"(fingerprint {manifest.get('fingerprint')}, the config's {campaign_fingerprint(cfg)})")
     specs, split = plan_campaign(cfg)
     settings = settings_from_config(cfg)
     evaluation = compose("evaluate").free_run
@@ -95,6 +102,7 @@ def main() -> None:
     every = max(1, round(float(evaluation.start_every_s) * fs))
     modes = {"one-step": 1, **{f"{float(h):g} s": round(float(h) * fs) for h in evaluation.horizons_s},
              "whole segment": None}
+    forgetting = dict(forget_gusts=forget == "gusts", forget_modes=forget == "modes")
 
     pooled = {mode: {"measured": [], "physics": [], "persistence": []} for mode in modes}
     sigma = None
@@ -105,7 +113,7 @@ def main() -> None:
         record, = integrate([prepared], settings)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", SortieWarning)
-            sortie = read_sortie(args.data / f"{spec.sortie_id}.mcap")
+            sortie = read_sortie(data / f"{spec.sortie_id}.mcap")
             again = to_sortie(prepared, record, settings)
         if not np.array_equal(again.frame[outputs].to_numpy(), sortie.frame[outputs].to_numpy()):
             raise SystemExit(f"{spec.sortie_id}: flown again, its measured channels differ from the file's")
@@ -122,43 +130,65 @@ def main() -> None:
             end = np.arange(1, b - a + 1)
             begin = np.maximum(end - BIAS_ROWS, 0)
             bias[a:b] = (total[end] - total[begin]) / (end - begin)[:, None]
+
+        def physics_from(origin: np.ndarray, target: np.ndarray) -> np.ndarray:
+            """The forecast of the ``target`` rows from resets at the ``origin`` rows."""
+            _, predicted = forecast(prepared, settings, rows[np.unique(origin)], **forgetting)
+            physics = sensed(predicted[rows[target]], prepared.structure, settings.noise, outputs) + bias[origin]
+            physics[:, wraps] = wrap_deg(physics[:, wraps])
+            return physics
+
         for mode, steps in modes.items():
             if steps is None:
-                segments = [(a, b) for a, b in sortie.segments if b - a > args.window]
+                segments = [(a, b) for a, b in sortie.segments if b - a > window]
                 starts = np.array([a for a, _ in segments], dtype=np.int64)
-                lengths = np.array([b - a - args.window for a, b in segments], dtype=np.int64)
+                lengths = np.array([b - a - window for a, b in segments], dtype=np.int64)
             else:
-                starts = window_starts(sortie.segments, args.window, steps, 1 if steps == 1 else every)
+                starts = window_starts(sortie.segments, window, steps, 1 if steps == 1 else every)
                 lengths = np.full(len(starts), steps, dtype=np.int64)
-            origin, target = trajectories(starts, lengths, args.window)
+            origin, target = trajectories(starts, lengths, window)
             # One trajectory at a time flies beside the sortie; overlapping ones (one-step) are
             # the same aircraft reset at every row, each forecast read before the next reset.
             if steps is not None and steps > 1 and np.any(np.diff(starts) < steps):
                 raise SystemExit(f"{mode} trajectories overlap; the second aircraft flies one at a time")
-            _, predicted = forecast(prepared, settings, rows[starts + args.window - 1],
-                                    forget_gusts=args.forget == "gusts", forget_modes=args.forget == "modes")
-            physics = sensed(predicted[rows[target]], prepared.structure, settings.noise, outputs) + bias[origin]
-            physics[:, wraps] = wrap_deg(physics[:, wraps])
             pooled[mode]["measured"].append(measured[target])
-            pooled[mode]["physics"].append(physics)
+            pooled[mode]["physics"].append(physics_from(origin, target))
             pooled[mode]["persistence"].append(measured[origin])
+            if steps == 1:  # the same targets forecast from the row before: two steps ahead
+                earlier = np.empty((len(target), len(outputs)))
+                for parity in (0, 1):  # resets two rows apart, each forecast read before the next
+                    pick = (origin - 1) % 2 == parity
+                    earlier[pick] = physics_from(origin[pick] - 1, target[pick])
+                pooled[mode].setdefault(EARLIER, []).append(earlier)
 
-    forgot = f", each trajectory started with its {args.forget} forgotten" if args.forget else ""
-    print(f"Held-out sorties {', '.join(split['test'])} of {args.data}, window {args.window}{forgot}; mean NRMSE "
-          f"over the {len(outputs)} rigid-body outputs, pooled (flexid-evaluate's samples and metric)\n")
-    print(f"{'':<13}" + "".join(f"{mode:>15}" for mode in modes))
     tables = {}
-    for name in ("persistence", "physics"):
-        cells = []
-        for mode in modes:
-            measured = np.concatenate(pooled[mode]["measured"])
-            table = channel_metrics(measured, np.concatenate(pooled[mode][name]), outputs, wraps)
-            tables[name, mode] = table
-            cells.append(f"{np.nanmean(table['nrmse']):>15.4g}")
-        print(f"{name:<13}" + "".join(cells))
-    one_step = tables["physics", "one-step"]
-    print("\nOne-step, the physics forecast's RMSE / sensor noise sigma: " + ", ".join(
-        f"{name} {rmse / s:.2f}" for name, rmse, s in zip(outputs, one_step["rmse"], sigma)))
+    for mode, predictions in pooled.items():
+        measured = np.concatenate(predictions.pop("measured"))
+        for name, predicted in predictions.items():
+            tables[name, mode] = channel_metrics(measured, np.concatenate(predicted), outputs, wraps)
+    return tables, sigma, outputs, split["test"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data", type=Path, default=Path("data/eolo_sim"))
+    parser.add_argument("--window", type=int, default=20, help="the run's window (the recipes': 20)")
+    parser.add_argument("--forget", choices=("gusts", "modes"), default=None,
+                        help="start each trajectory from still air, or from the undeformed wing at rest")
+    parser.add_argument("overrides", nargs="*", help="the campaign's overrides of conf/simulate.yaml, if any")
+    args = parser.parse_args()
+    tables, sigma, outputs, held_out = forecast_table(args.data, args.window, args.forget, args.overrides)
+    modes = list(dict.fromkeys(mode for _, mode in tables))
+    forgot = f", each trajectory started with its {args.forget} forgotten" if args.forget else ""
+    print(f"Held-out sorties {', '.join(held_out)} of {args.data}, window {args.window}{forgot}; mean NRMSE "
+          f"over the {len(outputs)} rigid-body outputs, pooled (flexid-evaluate's samples and metric)\n")
+    print(f"{'':<26}" + "".join(f"{mode:>15}" for mode in modes))
+    for name in ("persistence", "physics", EARLIER):
+        print(f"{name:<26}" + "".join(f"{np.nanmean(tables[name, mode]['nrmse']):>15.4g}" if (name, mode) in tables
+                                      else f"{'':>15}" for mode in modes))
+    for name in ("physics", EARLIER):
+        print(f"\nOne-step, {name}: RMSE / sensor noise sigma " + ", ".join(
+            f"{channel} {rmse / s:.2f}" for channel, rmse, s in zip(outputs, tables[name, "one-step"]["rmse"], sigma)))
     print("Per output, the physics forecast's NRMSE at 5 s: " + ", ".join(
         f"{name} {v:.3f}" for name, v in zip(outputs, tables["physics", "5 s"]["nrmse"])))
 
