@@ -18,8 +18,9 @@ not know is the gusts to come and the sensors' white noise.
 How to read it. One step ahead it knows too much: the anti-alias filter delays each logged row
 by about one row, and the forecast starts from the filter's state, which already holds the last
 10 ms of the 500 Hz signal that the next logged row will show. A model has seen only the logged
-rows, so the fair one-step mark is the forecast of the same targets from the row before (*a row
-earlier*: two steps ahead), printed beside it; a model's one-step error lies between the two.
+rows, so the fairer one-step mark is the forecast of the same targets from the exact state a
+row before (*a row earlier*: two steps ahead), printed beside it. Even that knows the true state
+where a model reads noisy sensors.
 In free-run it is not a floor either: the logged controls are the autopilot's,
 and the autopilot answers the gusts to come as they arrive, so the future commands carry
 information about the future gusts that this forecast ignores (it flies the autopilot's answer
