@@ -1,7 +1,8 @@
 """The simulator's own forecast of the held-out sorties: how far the aircraft's true equations of
 motion get from everything that happened up to each start, on the fidelity table's samples.
 
-    .venv/bin/python benchmarks/physics_forecast.py [--data data/eolo_sim] [--window 20] [--forget gusts|modes] [OVERRIDES]
+    .venv/bin/python benchmarks/physics_forecast.py [--data data/eolo_sim] [--window 20]
+        [--forget gusts|modes] [OVERRIDES]
 
 The default campaign is simulated, so its truth is known. This script flies each held-out sortie
 again (bitwise the same flight: it checks the measured channels against the sortie file) with a

@@ -3,6 +3,7 @@ flying on with its commands and the gusts' future noise unknown): it must leave 
 itself untouched, reproduce it exactly where there is no turbulence to not know, and in
 turbulence be near the truth just after a reset and drift from it as the unknown gusts add up."""
 import numpy as np
+import pytest
 
 from flexid.simulator.campaign import SimulatorSettings, forecast
 from flexid.simulator.state import X_P, X_PHI, X_Q, X_R, X_U, X_W
@@ -38,3 +39,10 @@ def test_turbulent_forecast_drifts_with_the_gusts_to_come(turbulent_flight):
     assert (after_one < 0.005).all(), after_one
     assert (after_five_s > 0.3).all(), after_five_s
     assert (after_five_s > 100 * after_one).all()
+
+
+@pytest.mark.parametrize("resets", [[5, 3], [4, 4], [-1, 10], [10, 10 ** 6]])
+def test_resets_must_be_ascending_rows_of_the_sortie(doublet_pair, resets):
+    _, _, prepared = doublet_pair
+    with pytest.raises(ValueError, match="resets must be ascending output rows"):
+        forecast(prepared[0], SimulatorSettings(), np.array(resets))

@@ -195,6 +195,11 @@ def forecast(p: PreparedSortie, settings: SimulatorSettings, resets: np.ndarray,
     gusts' future noise unknown. Row ``i`` of the forecast comes from the last reset before it
     (NaN before the first). ``forget_gusts`` / ``forget_modes``: the forecast starts each time
     from still air / from the undeformed wing at rest instead."""
+    resets = np.asarray(resets, dtype=np.int64)
+    inside = len(resets) == 0 or 0 <= resets[0] <= resets[-1] < len(p.schedule)
+    if resets.ndim != 1 or np.any(np.diff(resets) <= 0) or not inside:
+        raise ValueError(f"sortie '{p.spec.sortie_id}': the forecast's resets must be ascending output rows from 0 to "
+                         f"{len(p.schedule) - 1}, each once; got {resets[:5]}{'...' if len(resets) > 5 else ''}")
     sos, zi = anti_alias_filter(settings)
     record = np.zeros((len(p.schedule), record_size(p.structure.n_modes)))
     predicted = np.full_like(record, np.nan)
@@ -202,7 +207,7 @@ def forecast(p: PreparedSortie, settings: SimulatorSettings, resets: np.ndarray,
     run_sortie(p.x0, p.memory0, np.ascontiguousarray(p.schedule), p.turbulence_noise, settings.substeps,
                1.0 / settings.integration_rate_hz, p.spec.w20_mps, settings.autopilot.as_array(), p.params,
                s.strip_geometry, s.strip_modes, s.point_modes, s.modal, sos, zi, record,
-               np.ascontiguousarray(resets, dtype=np.int64), predicted, forget_gusts, forget_modes)
+               np.ascontiguousarray(resets), predicted, forget_gusts, forget_modes)
     return record, predicted
 
 

@@ -11,7 +11,9 @@ integration rate. Per step it updates the Dryden turbulence and the autopilot (b
 the step), records the physical quantities the sensors need, passes them through the logger's
 anti-alias filter (second-order sections from scipy, run here so the 500 Hz history never has
 to be stored) and keeps every ``substeps``-th sample. :func:`run_batch` runs several sorties in
-parallel (prange, one sortie per task).
+parallel (prange, one sortie per task). Given reset rows, :func:`run_sortie` also flies a second
+aircraft beside the first, reset to its state there: the simulator's own forecast of the flight
+(:func:`flexid.simulator.campaign.forecast`).
 
 Recorded columns (``R_*``): the state (state.py), then specific force at the CG (3, m/s²),
 angular acceleration (3, rad/s²), η̈ (n_modes), airspeed (m/s), α, β (rad), throttle command
