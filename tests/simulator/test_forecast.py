@@ -41,7 +41,7 @@ def test_turbulent_forecast_drifts_with_the_gusts_to_come(turbulent_flight):
     assert (after_five_s > 100 * after_one).all()
 
 
-@pytest.mark.parametrize("resets", [[5, 3], [4, 4], [-1, 10], [10, 10 ** 6]])
+@pytest.mark.parametrize("resets", [[5, 3], [4, 4], [-1, 10], [10, 10 ** 6], 7])
 def test_resets_must_be_ascending_rows_of_the_sortie(doublet_pair, resets):
     _, _, prepared = doublet_pair
     with pytest.raises(ValueError, match="resets must be ascending output rows"):

@@ -196,10 +196,11 @@ def forecast(p: PreparedSortie, settings: SimulatorSettings, resets: np.ndarray,
     (NaN before the first). ``forget_gusts`` / ``forget_modes``: the forecast starts each time
     from still air / from the undeformed wing at rest instead."""
     resets = np.asarray(resets, dtype=np.int64)
-    inside = len(resets) == 0 or 0 <= resets[0] <= resets[-1] < len(p.schedule)
-    if resets.ndim != 1 or np.any(np.diff(resets) <= 0) or not inside:
+    ascending = resets.ndim == 1 and bool(np.all(np.diff(resets) > 0))
+    if not ascending or (len(resets) and not 0 <= resets[0] <= resets[-1] < len(p.schedule)):
+        shown = f"{np.atleast_1d(resets)[:5]}{'...' if resets.size > 5 else ''}"
         raise ValueError(f"sortie '{p.spec.sortie_id}': the forecast's resets must be ascending output rows from 0 to "
-                         f"{len(p.schedule) - 1}, each once; got {resets[:5]}{'...' if len(resets) > 5 else ''}")
+                         f"{len(p.schedule) - 1}, each once; got {shown}")
     sos, zi = anti_alias_filter(settings)
     record = np.zeros((len(p.schedule), record_size(p.structure.n_modes)))
     predicted = np.full_like(record, np.nan)

@@ -258,9 +258,10 @@ def run_sortie(x0, ap_memory0, schedule, noise, substeps, dt, w20_mps, gains, pa
     state, turbulence filter state and anti-alias filter state, and from then on it flies the
     first's commands with the turbulence's future noise unknown (zero: each gust the conditional
     mean given its past). ``forecast[i]`` is its record of row ``i`` from the last reset before
-    ``i``: the simulator's own prediction from everything that happened up to that reset, the
-    information a model of the logged data could ever infer of the past, and more (the forecast of
-    ``benchmarks/physics_forecast.py``). Rows before the first reset stay as they were.
+    ``i``: the simulator's own prediction from everything that happened up to that reset, more
+    than a model of the logged data can know of it (the anti-alias filter's state holds the last
+    10 ms at the integration rate; the forecast of ``benchmarks/physics_forecast.py``). Rows before
+    the first reset stay as they were.
     ``forget_gusts`` and ``forget_modes`` withhold a part of the present from it: at each reset
     its turbulence filters start from rest, or its elastic modes from the undeformed wing at rest.
     """
