@@ -57,7 +57,7 @@ from flexid.config import compose
 from flexid.data.channels import load_channel_set, wrap_deg
 from flexid.data.sortie import SortieWarning
 from flexid.data.sortie_file import read_sortie
-from flexid.data.windows import window_starts
+from flexid.evaluation.evaluate import _plans
 from flexid.evaluation.metrics import channel_metrics
 from flexid.simulator.campaign import (campaign_fingerprint, forecast, integrate, plan_campaign, prepare,
                                        settings_from_config, to_sortie)
@@ -97,16 +97,13 @@ def forecast_table(data: Path, window: int = 20, forget: str | None = None,
                          f"(fingerprint {manifest.get('fingerprint')}, the config's {campaign_fingerprint(cfg)})")
     specs, split = plan_campaign(cfg)
     settings = settings_from_config(cfg)
-    evaluation = compose("evaluate").free_run
+    evaluation = compose("evaluate")
     outputs = list(load_channel_set("rigid").outputs)
     wraps = np.array([name == "psi_deg" for name in outputs])
     fs = settings.fs_hz
-    every = max(1, round(float(evaluation.start_every_s) * fs))
-    modes = {"one-step": 1, **{f"{float(h):g} s": round(float(h) * fs) for h in evaluation.horizons_s},
-             "whole segment": None}
     forgetting = dict(forget_gusts=forget == "gusts", forget_modes=forget == "modes")
 
-    pooled = {mode: {"measured": [], "physics": [], "persistence": []} for mode in modes}
+    pooled: dict[str, dict[str, list]] = {}
     sigma = None
     for spec in specs:
         if spec.sortie_id not in split["test"]:
@@ -140,23 +137,19 @@ def forecast_table(data: Path, window: int = 20, forget: str | None = None,
             physics[:, wraps] = wrap_deg(physics[:, wraps])
             return physics
 
-        for mode, steps in modes.items():
-            if steps is None:
-                segments = [(a, b) for a, b in sortie.segments if b - a > window]
-                starts = np.array([a for a, _ in segments], dtype=np.int64)
-                lengths = np.array([b - a - window for a, b in segments], dtype=np.int64)
-            else:
-                starts = window_starts(sortie.segments, window, steps, 1 if steps == 1 else every)
-                lengths = np.full(len(starts), steps, dtype=np.int64)
+        # flexid-evaluate's own plan: mode -> (window starts, steps; None for one-step)
+        for mode, (starts, steps) in _plans(sortie, window, 1, fs, evaluation).items():
+            lengths = np.broadcast_to(np.asarray(1 if steps is None else steps, dtype=np.int64), starts.shape)
             origin, target = trajectories(starts, lengths, window)
             # One trajectory at a time flies beside the sortie; overlapping ones (one-step) are
             # the same aircraft reset at every row, each forecast read before the next reset.
-            if steps is not None and steps > 1 and np.any(np.diff(starts) < steps):
+            if steps is not None and np.any(np.diff(starts) < lengths[:-1]):
                 raise SystemExit(f"{mode} trajectories overlap; the second aircraft flies one at a time")
+            pooled.setdefault(mode, {"measured": [], "physics": [], "persistence": []})
             pooled[mode]["measured"].append(measured[target])
             pooled[mode]["physics"].append(physics_from(origin, target))
             pooled[mode]["persistence"].append(measured[origin])
-            if steps == 1:  # the same targets forecast from the row before: two steps ahead
+            if steps is None:  # the same targets forecast from the row before: two steps ahead
                 earlier = np.empty((len(target), len(outputs)))
                 for parity in (0, 1):  # resets two rows apart, each forecast read before the next
                     pick = (origin - 1) % 2 == parity
@@ -184,15 +177,15 @@ def main() -> None:
     forgot = f", each trajectory started with its {args.forget} forgotten" if args.forget else ""
     print(f"Held-out sorties {', '.join(held_out)} of {args.data}, window {args.window}{forgot}; mean NRMSE "
           f"over the {len(outputs)} rigid-body outputs, pooled (flexid-evaluate's samples and metric)\n")
-    print(f"{'':<26}" + "".join(f"{mode:>15}" for mode in modes))
+    print(f"{'':<26}" + "".join(f"{mode:>18}" for mode in modes))
     for name in ("persistence", "physics", EARLIER):
-        print(f"{name:<26}" + "".join(f"{np.nanmean(tables[name, mode]['nrmse']):>15.4g}" if (name, mode) in tables
-                                      else f"{'':>15}" for mode in modes))
+        print(f"{name:<26}" + "".join(f"{np.nanmean(tables[name, mode]['nrmse']):>18.4g}" if (name, mode) in tables
+                                      else f"{'':>18}" for mode in modes))
     for name in ("physics", EARLIER):
         print(f"\nOne-step, {name}: RMSE / sensor noise sigma " + ", ".join(
-            f"{channel} {rmse / s:.2f}" for channel, rmse, s in zip(outputs, tables[name, "one-step"]["rmse"], sigma)))
+            f"{channel} {rmse / s:.2f}" for channel, rmse, s in zip(outputs, tables[name, "one_step"]["rmse"], sigma)))
     print("Per output, the physics forecast's NRMSE at 5 s: " + ", ".join(
-        f"{name} {v:.3f}" for name, v in zip(outputs, tables["physics", "5 s"]["nrmse"])))
+        f"{name} {v:.3f}" for name, v in zip(outputs, tables["physics", "free_run_5s"]["nrmse"])))
 
 
 if __name__ == "__main__":

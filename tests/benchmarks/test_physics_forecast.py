@@ -27,14 +27,14 @@ def test_the_forecast_beats_persistence_and_knows_more_than_a_row_earlier(campai
     tables, sigma, outputs, held_out = physics_forecast.forecast_table(campaign, window=20, overrides=OVERRIDES)
     assert held_out == ["eolo-sim-03"]
     mean = {key: float(np.nanmean(table["nrmse"])) for key, table in tables.items()}
-    for mode in ("one-step", "1 s", "5 s"):
+    for mode in ("one_step", "free_run_1s", "free_run_5s"):
         assert mean["physics", mode] < mean["persistence", mode], mode
     # One step from the true state is at the sensors' white noise on every output...
-    one_step = tables["physics", "one-step"]["rmse"].to_numpy() / sigma
+    one_step = tables["physics", "one_step"]["rmse"].to_numpy() / sigma
     assert (one_step < 1.3).all(), dict(zip(outputs, one_step.round(2)))
     # ...and from the row before it is worse: the next row's gusts are unknown to it then.
-    assert mean[physics_forecast.EARLIER, "one-step"] > mean["physics", "one-step"]
-    assert mean["physics", "1 s"] < mean["physics", "5 s"]
+    assert mean[physics_forecast.EARLIER, "one_step"] > mean["physics", "one_step"]
+    assert mean["physics", "free_run_1s"] < mean["physics", "free_run_5s"]
 
 
 def test_a_campaign_the_overrides_do_not_describe_is_refused(campaign):
