@@ -37,6 +37,14 @@ def test_default_campaign_plan():
     assert len({s.seed for s in specs}) == len(specs)
 
 
+@pytest.mark.parametrize("n, validation, test", [(5, ["eolo-sim-04"], ["eolo-sim-05"]), (3, [], ["eolo-sim-03"]),
+                                                  (8, ["eolo-sim-07"], ["eolo-sim-08"])])
+def test_a_campaign_smaller_than_the_split_still_has_a_validation_sortie_from_four_on(n, validation, test):
+    _, split = plan_campaign(_config([f"campaign.n_sorties={n}"]))
+    assert split["validation"] == validation and split["test"] == test
+    assert len(split["train"]) == n - len(validation) - len(test)
+
+
 def test_plan_is_deterministic_and_seeded():
     a, _ = plan_campaign(_config())
     b, _ = plan_campaign(_config())

@@ -351,6 +351,11 @@ def plan_campaign(cfg: dict) -> tuple[list[SortieSpec], dict[str, list[str]]]:
     if not test and n >= 2:
         test = [ids[-1]]
     validation = [s for s in validation if s not in test]
+    if not validation and n >= 4:
+        # A campaign smaller than the split names (the default's validation sortie is the 7th) still
+        # gets one: every recipe picks its epoch on a validation sortie, and an empty split is a
+        # setting error at flexid-train's start. With 3 or fewer, 2 training sorties come first.
+        validation = [next(s for s in reversed(ids) if s not in test)]
     train = [s for s in ids if s not in test and s not in validation]
     return specs, {"train": train, "validation": validation, "test": test}
 
