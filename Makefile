@@ -25,7 +25,8 @@ DEMO := outputs/demo
 # The FFNN and LSTM are the best_ffnn and best_lstm recipes cut to 4 epochs: each a network over
 # a least-squares ARX trained with it, stepping on 3 rows whose states a start encoder estimates
 # from a 20-row window, trained by simulation error (rollouts on its own predictions: 5 s for
-# the FFNN, 3 s for the LSTM), its best epoch picked on the validation sortie. The third run is
+# the FFNN, which sees altitude only as its change over those rows; 3 s for the LSTM), its best
+# epoch picked on the validation sortie. The third run is
 # the linear baseline trained as the FFNN is (experiment=linear_output_error, 4 epochs too): the
 # best linear model in free-run, which the networks have to beat beside persistence and the ARX.
 # The LSTM and then the linear model train beside the FFNN, one core and one torch thread each

@@ -54,6 +54,12 @@ linear_skip_rows: null
 # (flexid.models.start_encoder): one-step it averages out sensor noise as a long-window ARX
 # does, while free-run feeds back N rows, not data.window. null: the model reads the whole window.
 dynamics_rows: null
+# States the dynamics see only relative to their window's last row (model=ffnn, narx or linear,
+# increment targets): the change over the window, never the value. For the kinematic states the
+# equations of motion do not contain, so the model cannot learn at what altitude the training
+# sorties were flown, e.g. [altitude_m] (the recipes set it; README, "Recipes"). The next value
+# is still predicted, as an increment over the current one.
+relative_states: []
 # torch intra-op threads; null keeps torch's default (one per core).
 threads: null
 # Seconds of the fixed validation segment drawn in TensorBoard at each validation epoch.

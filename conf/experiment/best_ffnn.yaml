@@ -28,6 +28,10 @@ task_name: best_ffnn
 linear_skip: true
 train_linear_skip: true
 dynamics_rows: 3
+# Altitude enters the network and its ARX only as its change over the 3 rows: the equations of
+# motion do not contain it, and a model that saw it ran away over the held-out sortie flown
+# above every training one (README, "Recipes"; flexid.models.relative_states).
+relative_states: [altitude_m]
 data:
   window: 20
   stride: 10

@@ -28,7 +28,8 @@ SMALL_LSTM = ("model=lstm", "model.hidden_size=8")
 # window (absolute targets for the linear ARX), a linear skip, NARX's tapped delays. Step graphs:
 # the LSTM's two layers of state (trained on windows, and the study's linear cell), an LSTM under
 # a linear skip trained by simulation error (the ARX's rows join the state), SUBNET's encoded
-# state, and start encoders over an FFNN and over an LSTM with a skip (the best_* recipes' shape).
+# state, and start encoders over an FFNN (altitude relative, as best_ffnn) and over an LSTM with a
+# skip (the best_* recipes' shape).
 RUNS = {"ffnn": ("window", ("model=ffnn", "data.window=3")),
         "ffnn_skip": ("window", ("model=ffnn", "data.window=3", "linear_skip=true", "train_linear_skip=true")),
         "narx": ("window", ("model=narx", "data.window=4")),
@@ -40,7 +41,7 @@ RUNS = {"ffnn": ("window", ("model=ffnn", "data.window=3")),
         "subnet": ("step", ("model=subnet", "model.state_size=6", "model.hidden_size=8", "data.window=4",
                             *SIMULATION)),
         "ffnn_start_encoder": ("step", ("model=ffnn", "data.window=6", "dynamics_rows=2", "linear_skip=true",
-                                        *SIMULATION)),
+                                        "relative_states=[altitude_m]", *SIMULATION)),
         "lstm_start_encoder": ("step", (*SMALL_LSTM, "model.num_layers=1", "data.window=6", "dynamics_rows=3",
                                         "linear_skip=true", *SIMULATION))}
 

@@ -267,6 +267,36 @@ def test_a_linear_skip_is_the_training_windows_least_squares_arx_kept_fixed(camp
         assert torch.equal(reloaded(x), module.eval()(x))
 
 
+def test_relative_states_give_the_dynamics_the_change_over_the_window_not_the_value(campaign, tmp_path):
+    """relative_states=[altitude_m]: the network and its ARX see altitude as its change from the
+    window's last row, in one-row increment spreads, so the whole window moved up by 500 m (far
+    outside the training sorties) predicts the same increments; the ARX is the least squares of
+    those relative windows; the scale travels with the checkpoint."""
+    from flexid.models.linear import LinearARX, LinearSkip
+    from flexid.models.relative_states import RelativeStates
+
+    metrics, module = train_in_process(tmp_path / "run", campaign, "debug=fast", "linear_skip=true", "data.window=3",
+                                       "relative_states=[altitude_m]")
+    assert isinstance(module.model, RelativeStates) and isinstance(module.model.model, LinearSkip)
+    assert np.isfinite(metrics["val/rmse_norm/mean"])
+    norm = module.normalizer
+    column, target = norm.feature_names.index("altitude_m"), norm.target_names.index("altitude_m")
+    assert module.model.columns.tolist() == [column]
+    torch.testing.assert_close(module.model.scale, (norm.feature_std[column] / norm.target_std[target]).reshape(1))
+    datamodule = module.trainer.datamodule
+    x, y = datamodule.gather("train", np.arange(datamodule.num_windows("train")))
+    expected = LinearARX.fit([(module.model.relative(x), y)])
+    torch.testing.assert_close(module.model.model.linear.linear.weight, expected.linear.weight)
+    assert not torch.equal(expected.linear.weight, LinearARX.fit([(x, y)]).linear.weight)
+    x, _ = datamodule.gather("validation", np.arange(64))
+    higher = x.clone()
+    higher[..., column] += 500.0 / norm.feature_std[column]
+    reloaded = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.ckpt")
+    with torch.no_grad():
+        torch.testing.assert_close(module.eval()(higher), module(x), atol=1e-5, rtol=1e-5)
+        assert torch.equal(reloaded(x), module(x))
+
+
 def test_a_linear_model_starts_from_the_least_squares_fit_and_trains_by_simulation_error(campaign, tmp_path):
     from flexid.models.linear import LinearARX
 
@@ -496,6 +526,13 @@ BAD_SETTINGS = {
     "ARX lags beyond the dynamics rows": (["linear_skip=true", "data.window=4", "dynamics_rows=2", "linear_skip_rows=3"],
                                           "linear_skip_rows must be a whole number of rows from 1 to the network's "
                                           "window 2"),
+    "relative states of a recurrent model": (["model=lstm", "relative_states=[altitude_m]"],
+                                             "model=ffnn, narx or linear, not LSTMNet"),
+    "relative states with absolute targets": (["relative_states=[altitude_m]", "data.target_mode=absolute"],
+                                              "with absolute targets (data.target_mode=absolute)"),
+    "relative heading": (["relative_states=[psi_deg]"], "a heading's sin/cos increments depend on the heading"),
+    "relative states of a control": (["relative_states=[elevator_deg]"],
+                                     "'elevator_deg' is not one of this channel set's fed-back states"),
     "a state-space model trained one step ahead": (["model=subnet", "loss=one_step"],
                                                    "model=subnet learns its state transition only from rollouts"),
 }

@@ -543,6 +543,9 @@ def evaluate(cfg: DictConfig) -> Evaluation:
         notes.append(f"start encoder (dynamics_rows={module.model.rows}): the network recurs on its window's last "
                      f"{module.model.rows} rows; where a prediction starts, their states are a least-squares estimate "
                      f"from all {window} measured rows; free-run feeds back {module.model.rows} rows")
+    if info["config"].get("relative_states"):
+        notes.append(f"relative states: the network sees {', '.join(info['config']['relative_states'])} only as its "
+                     f"change over the window (relative_states), not its value")
     notes.append(f"linear ARX: {window * len(channels.feature_names) + 1} coefficients per target, least squares on "
                  f"{fitted_on:,} training windows (evenly spaced; baselines.arx_max_windows)")
     # Each predictor reads its own last rows of one evaluation window, the longest of theirs, so

@@ -11,4 +11,8 @@ changes nothing else. Reads nothing; the training stage wraps them.
 - :mod:`~flexid.models.narx`: the helicopter study's NARX network.
 - :mod:`~flexid.models.subnet`: SUBNET, a state-space network with an encoder (deepSI's), whose
   rollout iterates its own state (``encode``, ``advance``, ``output``).
+
+Wrappers with the same contract: :mod:`~flexid.models.linear` (the least-squares ARX and the
+linear skip), :mod:`~flexid.models.start_encoder` (``dynamics_rows``) and
+:mod:`~flexid.models.relative_states` (``relative_states``).
 """

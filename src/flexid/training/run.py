@@ -26,6 +26,7 @@ from flexid.models.ffnn import FFNN
 from flexid.models.linear import LinearARX, LinearSkip
 from flexid.models.lstm import LSTMNet
 from flexid.models.narx import NARX
+from flexid.models.relative_states import RelativeStates
 from flexid.models.start_encoder import StartEncoder
 from flexid.models.subnet import SUBNET
 from flexid.training.checkpoint_io import AtomicCheckpointIO
@@ -66,6 +67,8 @@ def build_module(cfg: DictConfig | dict, sizes: dict[str, int], normalizer: Norm
     elif cfg.get("train_linear_skip") or cfg.get("linear_skip_rows"):
         raise ConfigError("train_linear_skip and linear_skip_rows set the ARX of linear_skip=true: set "
                           "linear_skip=true as well")
+    if cfg.get("relative_states"):
+        model = _relative_states(model, list(cfg.relative_states), normalizer, outputs, wrapping)
     if rows is not None:
         if isinstance(model, SUBNET):
             raise ConfigError("dynamics_rows starts a window model from an encoded state; model=subnet has its own "
@@ -82,6 +85,29 @@ def build_module(cfg: DictConfig | dict, sizes: dict[str, int], normalizer: Norm
         window=int(sizes.get("window", 1)), loss=instantiate(cfg.loss) if cfg.get("loss") else None,
         validation=OmegaConf.to_container(validation, resolve=True) if isinstance(validation, DictConfig)
         else validation)
+
+
+def _relative_states(model: torch.nn.Module, names: list, normalizer: Normalizer, outputs, wrapping) -> RelativeStates:
+    """``relative_states``: ``model`` fed those states relative to its window's last row."""
+    core = model.network if isinstance(model, LinearSkip) else model
+    if not isinstance(core, (FFNN, NARX, LinearARX)):
+        raise ConfigError(f"relative_states feeds a window model its states relative to the window's last row: "
+                          f"model=ffnn, narx or linear, not {type(core).__name__} (a recurrent or state-space model "
+                          f"carries its state from rows before any window); set relative_states=[]")
+    if normalizer.target_mode != "increment":
+        raise ConfigError(f"relative_states={names}: with absolute targets (data.target_mode="
+                          f"{normalizer.target_mode}) the model predicts those states themselves, which it cannot "
+                          f"without seeing them; use data.target_mode=increment or relative_states=[]")
+    allowed = [n for n, wraps in zip(outputs, wrapping) if not wraps and n in normalizer.feature_names]
+    for name in names:
+        if name not in allowed:
+            wraps = dict(zip(outputs, wrapping)).get(name, False)
+            why = " (a heading's sin/cos increments depend on the heading itself)" if wraps else ""
+            raise ConfigError(f"relative_states: '{name}' is not one of this channel set's fed-back states that "
+                              f"can enter relative to the window's last row{why}; expected some of {allowed}")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"relative_states names a state twice: {names}")
+    return RelativeStates.of(model, normalizer, names)
 
 
 def _check_levenberg_marquardt(module: IdentificationModule, cfg: DictConfig, output_size: int) -> None:
@@ -122,12 +148,16 @@ def _check_loss_for_model(module: IdentificationModule, datamodule: SortieDataMo
                           "smooths: set data.prefilter=null")
 
 
-def _fit_least_squares(model: LinearARX, datamodule: SortieDataModule, setting: str, chunk: int = 4096) -> None:
+def _fit_least_squares(model: LinearARX, datamodule: SortieDataModule, setting: str, chunk: int = 4096,
+                       relative: RelativeStates | None = None) -> None:
     """The ARX of ``model=linear`` or under ``linear_skip=true``'s network: least squares of the
     one-step targets on every training window's last ``model.window`` rows (a rollout's sample
-    also carries its measured rows after the window), the start training goes on from."""
+    also carries its measured rows after the window), the start training goes on from; those
+    rows as ``relative`` feeds them to the model where ``relative_states`` is set."""
     n = datamodule.num_windows("train")
-    batches = ((x[:, datamodule.window - model.window:], y) for x, y in datamodule.windows_in_chunks("train", chunk))
+    feed = relative.relative if relative is not None else (lambda x: x)
+    batches = ((feed(x[:, datamodule.window - model.window:]), y)
+               for x, y in datamodule.windows_in_chunks("train", chunk))
     try:
         fitted = LinearARX.fit(batches)  # its default ridge, the evaluation baseline's (baselines.arx_ridge)
     except ValueError as error:
@@ -238,10 +268,12 @@ def _train(cfg: DictConfig, run_dir: Path) -> dict[str, float]:
     _check_levenberg_marquardt(module, cfg, datamodule.output_size)
     _check_loss_for_model(module, datamodule)
     dynamics = module.model.dynamics if isinstance(module.model, StartEncoder) else module.model
+    relative = dynamics if isinstance(dynamics, RelativeStates) else None
+    dynamics = relative.model if relative is not None else dynamics
     if isinstance(dynamics, LinearSkip):
-        _fit_least_squares(dynamics.linear, datamodule, "linear_skip=true")
+        _fit_least_squares(dynamics.linear, datamodule, "linear_skip=true", relative=relative)
     elif isinstance(dynamics, LinearARX):
-        _fit_least_squares(dynamics, datamodule, "model=linear")
+        _fit_least_squares(dynamics, datamodule, "model=linear", relative=relative)
     if isinstance(module.model, StartEncoder):
         module.fit_start_encoder(datamodule)
 
