@@ -1,14 +1,15 @@
 """Evaluation speed: seconds to evaluate one 10-minute sortie, one-step plus free-run, for the
 FFNN and the LSTM at the paper sizes, and for the two baselines.
 
-    .venv/bin/python benchmarks/evaluate.py [--minutes 10] [--threads N] [--run RUN_DIR]
+    .venv/bin/python benchmarks/evaluate.py [--minutes 10] [--threads N] [--repeat N] [--no-exact-lstm] [--run RUN_DIR]
 
 The sortie is one continuous 100 Hz segment of random rows with the EOLO set's 48 features
 (speed does not depend on the values); the networks are freshly initialised. The plan is
 flexid-evaluate's default: one-step on every window, free-run trajectories of 1 s and 5 s
 started every 5 s, and one trajectory over the whole segment. ``--run`` also times the full
 ``evaluate()`` of a trained run (reading its held-out sorties and fitting the ARX included).
-Nothing is asserted; figures swing with machine load.
+Nothing is asserted; figures swing with machine load: ``--repeat 3`` prints each mode's best of
+three runs, which a slow spell of a shared machine cannot make faster than the code is.
 """
 from __future__ import annotations
 
@@ -42,15 +43,17 @@ def plan(rows: int, window: int) -> dict[str, tuple[np.ndarray, np.ndarray | Non
     return plans
 
 
-def time_predictor(predictor, rows: torch.Tensor, window: int, feedback: Feedback) -> dict[str, float]:
+def time_predictor(predictor, rows: torch.Tensor, window: int, feedback: Feedback, repeat: int) -> dict[str, float]:
+    """Seconds of each mode, the best of ``repeat`` runs (the machine's slow spells only add)."""
     seconds = {}
     for mode, (starts, steps) in plan(len(rows), window).items():
-        start = time.perf_counter()
-        if steps is None:
-            one_step(predictor, rows, starts, window, feedback)
-        else:
-            free_run(predictor, rows, starts, steps, window, feedback)
-        seconds[mode] = time.perf_counter() - start
+        for _ in range(repeat):
+            start = time.perf_counter()
+            if steps is None:
+                one_step(predictor, rows, starts, window, feedback)
+            else:
+                free_run(predictor, rows, starts, steps, window, feedback)
+            seconds[mode] = min(seconds.get(mode, float("inf")), time.perf_counter() - start)
     return seconds
 
 
@@ -58,8 +61,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--repeat", type=int, default=1, help="time each mode this many times, print the best")
+    parser.add_argument("--no-exact-lstm", action="store_true",
+                        help="skip the LSTM re-run over every window (about 2 minutes a run)")
     parser.add_argument("--run", default=None, help="also time evaluate() of this trained run")
     args = parser.parse_args()
+    if args.repeat < 1:
+        parser.error(f"--repeat must be at least 1, got {args.repeat}")
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -80,8 +88,10 @@ def main() -> None:
                       "linear ARX": LinearARX(n_features, window, n_targets).eval()}
         if isinstance(net, LSTMNet):  # flexid-evaluate's lstm_state=stream (auto when they agree)
             predictors = {label: net, f"{label}, streaming": StreamingLSTM(net)} | dict(list(predictors.items())[1:])
+            if args.no_exact_lstm:
+                del predictors[label]
         for name, predictor in predictors.items():
-            seconds = time_predictor(column_major(predictor), rows, window, feedback)  # as flexid-evaluate does
+            seconds = time_predictor(column_major(predictor), rows, window, feedback, args.repeat)  # as flexid-evaluate does
             name = name if name.startswith(label) else f"  {name} (window {window})"
             print(f"{name:<34} {window:>6} " + " ".join(f"{s:>16.2f}s" for s in seconds.values())
                   + f" {sum(seconds.values()):>7.1f}s")

@@ -44,6 +44,7 @@ def test_feedback_maps_predictions_as_the_normalizer_does():
     expected = measured.clone()
     expected[:, 1:5] = (fed - norm.feature_mean[1:5]) / norm.feature_std[1:5]
     assert torch.allclose(feedback.next_row(measured, absolute), expected)
+    assert torch.allclose(feedback.fed_states(absolute), expected[:, 1:5])  # what the simulation loss scores
 
 
 def test_the_simulation_loss_gradient_matches_finite_differences():

@@ -111,17 +111,19 @@ class LSTMNet(nn.Module):
         ``head(h[-1])`` after ``window`` steps from a zero state is :meth:`forward` of that
         window (free-run uses it).
         """
-        if isinstance(self.lstm, LinearActivationLSTM):
-            return self.lstm.step(x, state)
+        lstm = self.lstm
+        if isinstance(lstm, LinearActivationLSTM):
+            return lstm.step(x, state)
         # One fused cell per layer on nn.LSTM's own weights (what nn.LSTMCell runs): calling
         # nn.LSTM on a one-row sequence costs ~10x more per step for its sequence machinery, and
-        # free-run is a loop of such steps. A test checks it against forward().
+        # free-run is a loop of such steps. A test checks it against forward(). The weights come
+        # from nn.LSTM's own list, (w_ih, w_hh, b_ih, b_hh) layer by layer: looked up by name they
+        # were 8 module attribute lookups a step, over a tenth of a small LSTM's free-run step.
+        weights = lstm._flat_weights
         h0, c0 = state
         hs, cs = [], []
-        for k in range(self.lstm.num_layers):
-            x, c = torch.lstm_cell(x, (h0[k], c0[k]), getattr(self.lstm, f"weight_ih_l{k}"),
-                                   getattr(self.lstm, f"weight_hh_l{k}"), getattr(self.lstm, f"bias_ih_l{k}"),
-                                   getattr(self.lstm, f"bias_hh_l{k}"))
+        for k in range(len(h0)):
+            x, c = torch.lstm_cell(x, (h0[k], c0[k]), *weights[4 * k:4 * k + 4])
             hs.append(x)
             cs.append(c)
         return tuple(hs), tuple(cs)

@@ -25,6 +25,7 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from flexid.data.normalization import Normalizer
 from flexid.data.windows import windows_at
@@ -84,6 +85,16 @@ class Feedback:
         position = {int(t): i for i, t in enumerate(self.fed_targets)}
         fed_pairs = [(position[s], position[s + 1]) for s in sines if s in position and s + 1 in position]
         self._fed_pairs = torch.as_tensor(fed_pairs, dtype=torch.long).flatten()  # sin, cos, sin, cos, ...
+        self._pair_scale, self._pair_shift = self._fed_scale[self._fed_pairs], self._fed_shift[self._fed_pairs]
+        # next_row() concatenates the measured row, the normalised fed states and the pairs put
+        # on the unit circle, then takes column next_row_columns[j] of that for the next row's
+        # column j: one cat and one gather a step, where placing the states and the pairs with
+        # index_copy cost twice as much (about 6 µs a call at one row).
+        n_features, n_fed = len(normalizer.feature_mean), len(self.fed_features)
+        columns = torch.arange(n_features)
+        columns[self.fed_features] = n_features + torch.arange(n_fed)
+        columns[self.fed_features[self._fed_pairs]] = n_features + n_fed + torch.arange(len(self._fed_pairs))
+        self._next_row_columns = columns
 
     @classmethod
     def of(cls, normalizer: Normalizer, wrapping: Sequence[bool]) -> "Feedback":
@@ -113,16 +124,26 @@ class Feedback:
         """The normalised state columns a prediction puts into the next row, ``(batch, n_fed)``
         in the order of ``fed_features``; (sin, cos) pairs on the unit circle first. Out of
         place, so autograd runs through it."""
-        states = absolute if self._all_fed else absolute.index_select(1, self.fed_targets)
-        if len(self._fed_pairs):
-            pairs = states.index_select(1, self._fed_pairs).view(len(states), -1, 2)
-            on_circle = pairs / torch.linalg.vector_norm(pairs, dim=2, keepdim=True).clamp_min(1e-12)
-            states = states.index_copy(1, self._fed_pairs, on_circle.flatten(1))
-        return torch.addcmul(self._fed_shift, states, self._fed_scale)
+        states, pairs = self._fed_parts(absolute)
+        return states if pairs is None else states.index_copy(1, self._fed_pairs, pairs)
 
     def next_row(self, measured_row: torch.Tensor, absolute: torch.Tensor) -> torch.Tensor:
         """The measured row with its state columns replaced by the (normalised) predictions."""
-        return measured_row.index_copy(1, self.fed_features, self.fed_states(absolute))
+        states, pairs = self._fed_parts(absolute)
+        parts = (measured_row, states) if pairs is None else (measured_row, states, pairs)
+        return torch.cat(parts, 1).index_select(1, self._next_row_columns)
+
+    def _fed_parts(self, absolute: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The fed states normalised, ``(batch, n_fed)``, and the (sin, cos) pairs among them put
+        on the unit circle and normalised, ``(batch, len(_fed_pairs))`` (None without pairs):
+        the first's pair columns are the raw predictions, which the second replaces."""
+        states = absolute if self._all_fed else absolute.index_select(1, self.fed_targets)
+        normalised = torch.addcmul(self._fed_shift, states, self._fed_scale)
+        if not len(self._fed_pairs):
+            return normalised, None
+        pairs = states.index_select(1, self._fed_pairs).view(states.shape[0], -1, 2)
+        on_circle = pairs / torch.linalg.vector_norm(pairs, dim=2, keepdim=True).clamp_min(1e-12)
+        return normalised, torch.addcmul(self._pair_shift, on_circle.flatten(1), self._pair_scale)
 
 
 class WindowStepper:
@@ -210,6 +231,9 @@ class StreamingStepper:
     def __init__(self, net: LSTMNet | LinearSkip):
         self.net = net.network if isinstance(net, LinearSkip) else net
         self.linear = WindowStepper(net.linear) if isinstance(net, LinearSkip) else None
+        # The read-out's parameters, looked up once: calling the head module costs three Python
+        # frames and two attribute lookups a step, in a loop of 60,000 steps over a 10-min segment.
+        self.head_weight, self.head_bias = self.net.head.weight, self.net.head.bias
 
     def start(self, windows: torch.Tensor) -> None:
         zeros = (windows.new_zeros(windows.shape[0], self.net.hidden_size),) * self.net.num_layers
@@ -226,7 +250,7 @@ class StreamingStepper:
             self.linear.push(row)
 
     def predict(self) -> torch.Tensor:
-        y = self.net.head(self.h[-1])
+        y = F.linear(self.h[-1], self.head_weight, self.head_bias)
         return y if self.linear is None else y + self.linear.predict()
 
 
